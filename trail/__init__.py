@@ -1,0 +1,25 @@
+"""trail: wide-BVH ray traversal with a short stack and a restart trail, in JAX.
+
+>>> bvh = trail.build(vertices, faces, width=6)
+>>> hit = trail.closest_hit(bvh, origins, directions, stack_size=5)   # R(5)
+>>> ref = trail.closest_hit_full_stack(bvh, origins, directions)      # F
+"""
+
+from .api import (Hit, all_hits, any_hit, closest_hit, closest_hit_brute_force,
+                  closest_hit_full_stack)
+from .bvh import BVH, InvalidBVH, from_arrays, max_depth, validate
+from .visit import Record, Stats
+
+try:  # builders and scene loading (modules added alongside)
+    from .build import build
+    from .topology import from_topology, to_topology
+except ImportError:  # pragma: no cover
+    pass
+try:
+    from .scene import load
+except ImportError:  # pragma: no cover
+    pass
+
+__all__ = ["BVH", "Hit", "InvalidBVH", "Record", "Stats", "all_hits", "any_hit", "build",
+           "closest_hit", "closest_hit_brute_force", "closest_hit_full_stack", "from_arrays",
+           "from_topology", "load", "max_depth", "to_topology", "validate"]

@@ -1,0 +1,194 @@
+"""The public traversal functions: validation at the Python boundary, vmap, jit.
+
+Every function takes rays as origins/directions of shape [..., 3] (any leading shape, or a
+single ray [3]) and returns arrays of the leading shape. Inside, one-ray kernels are vmapped;
+a miss is t = +inf, and only here does it become prim = -1.
+
+All static configuration (width via the BVH, stack size, culling, intersector, query kind,
+instrumentation) is hashable, so a traversal compiles once per configuration and array shape,
+and works under jit, vmap and inside the caller's own jitted code.
+"""
+
+from __future__ import annotations
+
+import functools
+import numbers
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import brute, full_stack, intersect, restart, visit
+from .bvh import BVH
+from .intersect import INTERSECTORS, WATERTIGHT
+from .restart import CULLS, MAX_STACK
+from .visit import ALL, ANY, CLOSEST, QUERIES, Record, Stats
+
+
+class Hit(NamedTuple):
+    """Closest (or any) hit per ray: t = inf, prim = -1, u = v = 0 on a miss.
+
+    ``stats`` (per-ray :class:`trail.visit.Stats`) when called with ``stats=True``;
+    ``record`` (per-ray :class:`trail.visit.Record`) when called with ``record=V > 0``;
+    ``n_hits`` (per-ray hit count in [tmin, tmax]) for ``query="all"``."""
+
+    t: jax.Array
+    prim: jax.Array
+    u: jax.Array
+    v: jax.Array
+    stats: Optional[Stats] = None
+    record: Optional[Record] = None
+    n_hits: Optional[jax.Array] = None
+
+
+def _check_bvh(bvh):
+    if not isinstance(bvh, BVH):
+        raise TypeError(f"bvh must be a trail.BVH (from trail.build or trail.from_topology), got {type(bvh).__name__}")
+
+
+def _check_rays(bvh: BVH, origins, directions, tmin, tmax):
+    dtype = bvh.tri.dtype
+    out = []
+    for name, a in (("origins", origins), ("directions", directions)):
+        shape = np.shape(a)
+        if len(shape) == 0 or shape[-1] != 3:
+            raise ValueError(f"{name} must have shape [..., 3], got shape {tuple(shape)}")
+        dt = getattr(a, "dtype", None) or np.asarray(a).dtype
+        if not jnp.issubdtype(dt, jnp.floating):
+            raise ValueError(f"{name} has dtype {dt}: rays must be floating point")
+        out.append(jnp.asarray(a, dtype))
+    o, d = out
+    if o.shape != d.shape:
+        raise ValueError(f"origins shape {o.shape} differs from directions shape {d.shape}")
+    lead = o.shape[:-1]
+    bounds = []
+    for name, b, default in (("tmin", tmin, 0.0), ("tmax", tmax, np.inf)):
+        b = default if b is None else b
+        shape = np.shape(b)
+        if shape not in ((), lead):
+            raise ValueError(f"{name} must be a scalar or have shape {lead}, got shape {tuple(shape)}")
+        dt = getattr(b, "dtype", None) or np.asarray(b).dtype
+        if not (jnp.issubdtype(dt, jnp.floating) or jnp.issubdtype(dt, jnp.integer)):
+            raise ValueError(f"{name} has dtype {dt}: expected a real number")
+        bounds.append(jnp.broadcast_to(jnp.asarray(b, dtype), lead))
+    return o, d, bounds[0], bounds[1]
+
+
+def _check_choice(name, value, choices):
+    if value not in choices:
+        raise ValueError(f"{name}={value!r} is not one of {choices}")
+
+
+def _check_stack_size(k):
+    if isinstance(k, bool) or not isinstance(k, numbers.Integral) or not 0 <= k <= MAX_STACK:
+        raise ValueError(f"stack_size={k!r} must be an integer in 0...{MAX_STACK}")
+    return int(k)
+
+
+def _check_record(record):
+    if isinstance(record, bool) or not isinstance(record, numbers.Integral) or record < 0:
+        raise ValueError(f"record={record!r} must be a non-negative integer (leaves to record per ray)")
+    return int(record)
+
+
+@functools.partial(jax.jit, static_argnames=("algorithm", "k", "cull", "intersector", "query",
+                                             "stats", "record"))
+def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, stats, record):
+    lead = o.shape[:-1]
+    flat = [x.reshape(-1, 3) for x in (o, d)] + [x.reshape(-1) for x in (tmin, tmax)]
+
+    def one(o1, d1, tmin1, tmax1):
+        ray = intersect.make_ray(o1, d1, tmin1, tmax1)
+        if algorithm == "brute":
+            return full_stack.Trace(visit.Query(brute.trace(bvh, ray, intersector=intersector),
+                                                jnp.asarray(0, jnp.int32)), None, None)
+        if algorithm == "full":
+            return full_stack.trace(bvh, ray, cull=cull, intersector=intersector, query=query,
+                                    record=record)
+        return restart.trace(bvh, ray, k=k, cull=cull, intersector=intersector, query=query,
+                             record=record)
+
+    tr = jax.vmap(one)(*flat)
+    best = tr.query.best
+    miss = best.t == jnp.inf
+    res = Hit(
+        t=best.t.reshape(lead),
+        prim=jnp.where(miss, -1, best.prim).astype(jnp.int32).reshape(lead),
+        u=jnp.where(miss, 0, best.u).reshape(lead),
+        v=jnp.where(miss, 0, best.v).reshape(lead),
+        stats=jax.tree_util.tree_map(lambda x: x.reshape(lead), tr.stats) if stats else None,
+        record=jax.tree_util.tree_map(lambda x: x.reshape(lead + x.shape[1:]), tr.record)
+        if record else None,
+        n_hits=tr.query.n_hits.reshape(lead) if query == ALL else None,
+    )
+    return res
+
+
+def _run(bvh, origins, directions, tmin, tmax, *, algorithm, k=0, cull="none",
+         intersector=WATERTIGHT, query=CLOSEST, stats=False, record=0):
+    _check_bvh(bvh)
+    _check_choice("intersector", intersector, INTERSECTORS)
+    _check_choice("query", query, QUERIES)
+    record = _check_record(record)
+    o, d, t0, t1 = _check_rays(bvh, origins, directions, tmin, tmax)
+    return _trace(bvh, o, d, t0, t1, algorithm=algorithm, k=k, cull=cull, intersector=intersector,
+                  query=query, stats=bool(stats), record=record)
+
+
+def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None, tmax=None,
+                cull: str = "none", intersector: str = WATERTIGHT, stats: bool = False,
+                record: int = 0) -> Hit:
+    """Closest hit of each ray with the restart-trail traversal R(k), k = ``stack_size``.
+
+    origins, directions: [..., 3] floating arrays (cast to the BVH's dtype); tmin, tmax:
+    scalars or [...] (default 0 and +inf). cull: "none", "distance" or "parent" (the paper's
+    two stack-culling variants). intersector: "watertight" (default) or "moller-trumbore".
+    Returns :class:`Hit` of shape [...]; ties in t go to the smaller primitive id.
+    """
+    k = _check_stack_size(stack_size)
+    _check_choice("cull", cull, CULLS)
+    return _run(bvh, origins, directions, tmin, tmax, algorithm="restart", k=k, cull=cull,
+                intersector=intersector, stats=stats, record=record)
+
+
+def closest_hit_full_stack(bvh: BVH, origins, directions, *, cull: bool = False, tmin=None,
+                           tmax=None, intersector: str = WATERTIGHT, stats: bool = False,
+                           record: int = 0) -> Hit:
+    """Closest hit with the reference full-stack traversal F (``cull=True``: F+cull)."""
+    if not isinstance(cull, bool):
+        raise ValueError(f"cull={cull!r} must be True or False for the full-stack traversal")
+    return _run(bvh, origins, directions, tmin, tmax, algorithm="full", cull=cull,
+                intersector=intersector, stats=stats, record=record)
+
+
+def any_hit(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tmin=None, tmax=None,
+            intersector: str = WATERTIGHT, stats: bool = False, record: int = 0) -> Hit:
+    """Some hit in [tmin, tmax] per ray (shadow rays): stops at the first leaf with a hit.
+    ``stack_size=None`` uses the full-stack traversal F. ``hit.prim >= 0`` means occluded;
+    the hit returned is the closest one within the first leaf that has one, so it is the same
+    for R(k) and F (they visit leaves in the same order for a fixed interval)."""
+    if stack_size is None:
+        return _run(bvh, origins, directions, tmin, tmax, algorithm="full", cull=False,
+                    intersector=intersector, query=ANY, stats=stats, record=record)
+    k = _check_stack_size(stack_size)
+    return _run(bvh, origins, directions, tmin, tmax, algorithm="restart", k=k, cull="none",
+                intersector=intersector, query=ANY, stats=stats, record=record)
+
+
+def all_hits(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tmin=None,
+             tmax=None, intersector: str = WATERTIGHT, stats: bool = False, record: int = 0) -> Hit:
+    """Every hit in the fixed interval [tmin, tmax]: ``n_hits`` counts them, t/prim is the
+    closest. Nothing shrinks the interval, so R(k) visits exactly F's leaves in F's order."""
+    if stack_size is None:
+        return _run(bvh, origins, directions, tmin, tmax, algorithm="full", cull=False,
+                    intersector=intersector, query=ALL, stats=stats, record=record)
+    k = _check_stack_size(stack_size)
+    return _run(bvh, origins, directions, tmin, tmax, algorithm="restart", k=k, cull="none",
+                intersector=intersector, query=ALL, stats=stats, record=record)
+
+
+def closest_hit_brute_force(bvh: BVH, origins, directions, *, tmin=None, tmax=None,
+                            intersector: str = WATERTIGHT) -> Hit:
+    """Every ray against every triangle: the same triangle test and tie-break, no BVH."""
+    return _run(bvh, origins, directions, tmin, tmax, algorithm="brute", intersector=intersector)

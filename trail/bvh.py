@@ -1,0 +1,273 @@
+"""The scene model: an N-wide BVH over triangles, as flat arrays in a JAX pytree.
+
+Only what traversal needs is stored. Node ``n`` is a row of ``width`` child slots:
+
+=================  ===================  =====================================================
+field              shape / dtype        invariant (checked by :func:`validate`)
+=================  ===================  =====================================================
+``lo``, ``hi``     [M, N, 3] float      slot box. An EMPTY slot holds lo=+inf, hi=-inf; a
+                                        used slot holds finite lo <= hi that bound everything
+                                        below it (every triangle vertex, every child box).
+``kind``           [M, N] int8          EMPTY (0), NODE (1) or LEAF (2).
+``index``          [M, N] int32         NODE: child node row (> n, so the tree is acyclic);
+                                        LEAF: first triangle of the leaf; EMPTY: 0.
+``count``          [M, N] int32         LEAF: triangles in the leaf, 1 ... MAX_LEAF; else 0.
+``tri``            [P, 3, 3] float      triangle vertices, in leaf order.
+``prim``           [P] int32            the caller's primitive id of each triangle row, or
+                                        -1 for a padding row that no leaf references.
+=================  ===================  =====================================================
+
+Node 0 is the root, at level 0; a child of a node on level ``L`` is on level ``L + 1``.
+Rows not reachable from the root are padding (all slots EMPTY) so that trees of different
+sizes can share a few array shapes, hence a few compiled traversals.
+
+Static (hashable) fields: ``width`` N, ``depth`` (number of levels holding interior nodes:
+the restart trail needs one counter for each), ``max_leaf`` (most triangles in one leaf).
+
+The restart trail stores one counter of ``trail_bits(N) = ceil(log2 N)`` bits per level,
+packed into ``trail_words`` 32-bit words with ``32 // bits`` levels per word (no counter
+straddles a word). A tree deeper than ``max_depth(N)`` levels is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import numpy as np
+
+EMPTY, NODE, LEAF = 0, 1, 2
+
+MIN_WIDTH, MAX_WIDTH = 2, 16
+MAX_LEAF = 16  # a leaf reference packs (count - 1) into 4 bits
+MAX_TRAIL_WORDS = 8  # 256 bits of restart trail per ray at most
+
+
+def trail_bits(width: int) -> int:
+    """Bits of one restart-trail counter: values 0 ... N-1 (N-1 is the skip sentinel)."""
+    return max(1, math.ceil(math.log2(width)))
+
+
+def levels_per_word(width: int) -> int:
+    return 32 // trail_bits(width)
+
+
+def max_depth(width: int) -> int:
+    """Deepest tree (levels of interior nodes) the restart trail can encode."""
+    return MAX_TRAIL_WORDS * levels_per_word(width)
+
+
+def trail_words(width: int, depth: int) -> int:
+    return max(1, -(-depth // levels_per_word(width)))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class BVH:
+    lo: jax.Array
+    hi: jax.Array
+    kind: jax.Array
+    index: jax.Array
+    count: jax.Array
+    tri: jax.Array
+    prim: jax.Array
+    width: int = dataclasses.field(metadata=dict(static=True))
+    depth: int = dataclasses.field(metadata=dict(static=True))
+    max_leaf: int = dataclasses.field(metadata=dict(static=True))
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.lo.shape[0])
+
+    @property
+    def num_triangles(self) -> int:
+        return int(self.tri.shape[0])
+
+    @property
+    def trail_words(self) -> int:
+        return trail_words(self.width, self.depth)
+
+    @property
+    def full_stack_size(self) -> int:
+        """Entries a full stack can hold at most: N-1 pushed per interior level."""
+        return max(1, self.depth * (self.width - 1))
+
+    def validate(self) -> "BVH":
+        validate(self)
+        return self
+
+    def to_numpy(self) -> dict:
+        return {f: np.asarray(getattr(self, f)) for f in ARRAY_FIELDS}
+
+
+ARRAY_FIELDS = ("lo", "hi", "kind", "index", "count", "tri", "prim")
+
+
+class InvalidBVH(ValueError):
+    """A BVH violates one of the invariants documented in :mod:`trail.bvh`."""
+
+
+def from_arrays(lo, hi, kind, index, count, tri, prim, *, width=None, check=True) -> BVH:
+    """Make a :class:`BVH` from numpy arrays, computing depth and max_leaf, and validate it.
+
+    The float dtype of ``tri`` (float32 or float64) is the dtype of the whole BVH.
+    """
+    tri = np.asarray(tri)
+    dtype = np.float64 if tri.dtype == np.float64 else np.float32
+    kind = np.asarray(kind, np.int8)
+    if kind.ndim != 2:
+        raise InvalidBVH(f"kind must be [nodes, width], got shape {kind.shape}")
+    n = kind.shape[1] if width is None else int(width)
+    if not MIN_WIDTH <= n <= MAX_WIDTH:
+        raise InvalidBVH(f"width={n} is outside {MIN_WIDTH}...{MAX_WIDTH}")
+    arrays = dict(
+        lo=np.asarray(lo, dtype),
+        hi=np.asarray(hi, dtype),
+        kind=kind,
+        index=np.asarray(index, np.int32),
+        count=np.asarray(count, np.int32),
+        tri=np.asarray(tri, dtype).reshape(-1, 3, 3),
+        prim=np.asarray(prim, np.int32),
+    )
+    depth = _depth(arrays["kind"], arrays["index"])
+    leaf_counts = arrays["count"][arrays["kind"] == LEAF]
+    max_leaf = int(leaf_counts.max()) if leaf_counts.size else 1
+    bvh = BVH(**arrays, width=n, depth=depth, max_leaf=max(1, max_leaf))
+    if check:
+        validate(bvh)
+    return bvh
+
+
+def _depth(kind: np.ndarray, index: np.ndarray) -> int:
+    """Levels of interior nodes reachable from the root (1 for a root with only leaves)."""
+    if kind.shape[0] == 0:
+        return 0
+    depth, frontier, seen = 0, np.array([0]), 0
+    while frontier.size:
+        depth += 1
+        seen += frontier.size
+        if seen > kind.shape[0]:
+            raise InvalidBVH("the child references form a cycle or a DAG, not a tree")
+        k = kind[frontier]
+        frontier = index[frontier][k == NODE]
+    return depth
+
+
+def validate(bvh: BVH) -> None:
+    """Check every invariant of the scene model; raise :class:`InvalidBVH` naming the first
+    violation (node, slot and the values involved)."""
+    a = {f: np.asarray(getattr(bvh, f)) for f in ARRAY_FIELDS}
+    n = bvh.width
+    m = a["kind"].shape[0]
+    p = a["tri"].shape[0]
+    if not MIN_WIDTH <= n <= MAX_WIDTH:
+        raise InvalidBVH(f"width={n} is outside {MIN_WIDTH}...{MAX_WIDTH}")
+    if m < 1:
+        raise InvalidBVH("a BVH needs at least the root node (nodes=0)")
+    for f, shape in (("lo", (m, n, 3)), ("hi", (m, n, 3)), ("kind", (m, n)), ("index", (m, n)),
+                     ("count", (m, n)), ("tri", (p, 3, 3)), ("prim", (p,))):
+        if a[f].shape != shape:
+            raise InvalidBVH(f"{f} has shape {a[f].shape}, expected {shape}")
+    if a["lo"].dtype != a["tri"].dtype or a["hi"].dtype != a["tri"].dtype:
+        raise InvalidBVH(f"box dtype {a['lo'].dtype} differs from triangle dtype {a['tri'].dtype}")
+    kind, index, count, lo, hi = a["kind"], a["index"], a["count"], a["lo"], a["hi"]
+    bad = ~np.isin(kind, (EMPTY, NODE, LEAF))
+    if bad.any():
+        i, s = np.argwhere(bad)[0]
+        raise InvalidBVH(f"node {i} slot {s}: kind={kind[i, s]} is not EMPTY/NODE/LEAF")
+    if not np.isfinite(a["tri"]).all():
+        i = np.argwhere(~np.isfinite(a["tri"]).all(axis=(1, 2)))[0, 0]
+        raise InvalidBVH(f"triangle row {i} has a non-finite vertex: {a['tri'][i].tolist()}")
+
+    empty = kind == EMPTY
+    if (~np.isposinf(lo[empty])).any() or (~np.isneginf(hi[empty])).any():
+        i, s = np.argwhere(empty & ~(np.isposinf(lo).all(-1) & np.isneginf(hi).all(-1)))[0]
+        raise InvalidBVH(f"node {i} slot {s}: an EMPTY slot must hold lo=+inf, hi=-inf, "
+                         f"got lo={lo[i, s].tolist()} hi={hi[i, s].tolist()}")
+    used = ~empty
+    finite = np.isfinite(lo).all(-1) & np.isfinite(hi).all(-1) & (lo <= hi).all(-1)
+    if (used & ~finite).any():
+        i, s = np.argwhere(used & ~finite)[0]
+        raise InvalidBVH(f"node {i} slot {s}: box lo={lo[i, s].tolist()} hi={hi[i, s].tolist()} "
+                         "is not finite with lo <= hi")
+
+    if bvh.depth > max_depth(n):
+        raise InvalidBVH(f"tree depth {bvh.depth} exceeds the restart trail's limit "
+                         f"{max_depth(n)} levels for width {n} ({trail_bits(n)} bits per level, "
+                         f"{MAX_TRAIL_WORDS} words)")
+
+    # walk the tree from the root: references, reachability, containment
+    owner = np.full(p, -1, np.int64)
+    parent = np.full(m, -1, np.int64)
+    parent[0] = 0
+    order = [0]
+    i = 0
+    while i < len(order):
+        node = order[i]
+        i += 1
+        for s in range(n):
+            k = kind[node, s]
+            if k == NODE:
+                c = int(index[node, s])
+                if not node < c < m:
+                    raise InvalidBVH(f"node {node} slot {s}: child node {c} is not in "
+                                     f"{node + 1}...{m - 1} (children follow their parent)")
+                if parent[c] != -1:
+                    raise InvalidBVH(f"node {c} is referenced twice (node {parent[c]} and {node})")
+                if count[node, s] != 0:
+                    raise InvalidBVH(f"node {node} slot {s}: interior child has count={count[node, s]}, expected 0")
+                parent[c] = node
+                order.append(c)
+                kids = kind[c] != EMPTY
+                if not kids.any():
+                    raise InvalidBVH(f"node {c} (child of node {node} slot {s}) has no children")
+                inner_lo = lo[c][kids].min(axis=0)
+                inner_hi = hi[c][kids].max(axis=0)
+                if (inner_lo < lo[node, s]).any() or (inner_hi > hi[node, s]).any():
+                    raise InvalidBVH(f"node {node} slot {s}: box lo={lo[node, s].tolist()} "
+                                     f"hi={hi[node, s].tolist()} does not bound its children's "
+                                     f"boxes lo={inner_lo.tolist()} hi={inner_hi.tolist()}")
+            elif k == LEAF:
+                first, cnt = int(index[node, s]), int(count[node, s])
+                if not 1 <= cnt <= MAX_LEAF:
+                    raise InvalidBVH(f"node {node} slot {s}: leaf count={cnt} is outside 1...{MAX_LEAF}")
+                if not (0 <= first and first + cnt <= p):
+                    raise InvalidBVH(f"node {node} slot {s}: leaf triangles {first}...{first + cnt - 1} "
+                                     f"are outside the {p} triangle rows")
+                rows = np.arange(first, first + cnt)
+                if (owner[rows] != -1).any():
+                    r = rows[owner[rows] != -1][0]
+                    raise InvalidBVH(f"triangle row {r} is in two leaves (node {owner[r] // n} slot "
+                                     f"{owner[r] % n} and node {node} slot {s})")
+                owner[rows] = node * n + s
+                v = a["tri"][rows].reshape(-1, 3)
+                if (v < lo[node, s]).any() or (v > hi[node, s]).any():
+                    raise InvalidBVH(f"node {node} slot {s}: leaf box lo={lo[node, s].tolist()} "
+                                     f"hi={hi[node, s].tolist()} does not bound its triangles "
+                                     f"lo={v.min(0).tolist()} hi={v.max(0).tolist()}")
+            elif index[node, s] != 0 or count[node, s] != 0:
+                raise InvalidBVH(f"node {node} slot {s}: EMPTY slot has index={index[node, s]} "
+                                 f"count={count[node, s]}, expected 0 and 0")
+    unreached = np.flatnonzero(parent == -1)
+    for r in unreached:
+        if (kind[r] != EMPTY).any():
+            raise InvalidBVH(f"node {r} is not reachable from the root but is not an all-EMPTY padding row")
+    prim = a["prim"]
+    used_rows = owner != -1
+    if (prim[~used_rows] != -1).any():
+        r = np.flatnonzero(~used_rows & (prim != -1))[0]
+        raise InvalidBVH(f"triangle row {r} (prim {prim[r]}) is in no leaf; padding rows need prim=-1")
+    if (prim[used_rows] < 0).any():
+        r = np.flatnonzero(used_rows & (prim < 0))[0]
+        raise InvalidBVH(f"triangle row {r} is in a leaf but has prim={prim[r]}")
+    ids = prim[used_rows]
+    if np.unique(ids).size != ids.size:
+        dup = np.unique(ids, return_counts=True)
+        raise InvalidBVH(f"primitive {dup[0][dup[1] > 1][0]} appears in more than one triangle row")
+    depth = _depth(kind, index)
+    if depth != bvh.depth:
+        raise InvalidBVH(f"static depth={bvh.depth} but the tree has {depth} interior levels")
+    leaf_counts = count[kind == LEAF]
+    if leaf_counts.size and leaf_counts.max() > bvh.max_leaf:
+        raise InvalidBVH(f"static max_leaf={bvh.max_leaf} but a leaf holds {leaf_counts.max()} triangles")

@@ -1,0 +1,82 @@
+"""The reference traversal F: ordered front-to-back traversal with a stack that never overflows.
+
+At a node, the hit children are sorted by (entry distance, slot); the nearest is entered and the
+others are pushed far to near. A leaf tests its triangles. A pop takes the top entry. With
+``cull=True`` (F+cull) every entry stores its entry distance and is skipped at pop when that
+distance is beyond the best hit found since (with the same conservative bound as the box test).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import intersect, short_stack, visit
+from .bvh import BVH
+
+VISIT, POP, DONE = 0, 1, 2
+
+
+class Trace(NamedTuple):
+    query: visit.Query
+    stats: visit.Stats
+    record: visit.Record
+
+
+def select(c, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
+
+
+def iteration_cap(bvh: BVH) -> int:
+    """F visits every reference at most once and skips each culled entry at most once."""
+    return 2 * bvh.num_nodes * bvh.width + 4
+
+
+def trace(bvh: BVH, ray: intersect.Ray, *, cull: bool, intersector: str, query: str,
+          record: int) -> Trace:
+    st0 = short_stack.empty(bvh.full_stack_size, with_last=False, with_dist=cull, dtype=ray.org.dtype)
+    q0 = visit.Query(intersect.no_hit(ray.org.dtype), jnp.asarray(0, jnp.int32))
+    valid = ray.tmax >= ray.tmin
+    state0 = (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), st0, q0,
+              visit.zero_stats(), visit.empty_record(record))
+    cap = iteration_cap(bvh)
+
+    def cond(s):
+        return (s[0] != DONE) & (s[4].iterations < cap)
+
+    def body(s):
+        mode, cur, st, q, stats, rec = s
+        lim = visit.limit(ray, q, query)
+        is_node = (mode == VISIT) & (cur >= 0)
+        is_leaf = (mode == VISIT) & (cur < 0)
+        v = visit.visit_node(bvh, ray, jnp.maximum(cur, 0), lim)
+        q, prims = visit.visit_leaf(bvh, ray, cur, q, lim, is_leaf, intersector, query)
+        rec = visit.record_leaf(rec, is_leaf, cur)
+
+        descend = is_node & (v.m >= 1)
+        n_push = jnp.where(descend, v.m - 1, 0)
+
+        def entry(e):
+            ref, dist = visit.child_at(v, v.m - 1 - e)
+            return ref, jnp.zeros(e.shape, bool), dist
+
+        pushed = short_stack.push_many(st, n_push, entry)
+        near_ref, _ = visit.child_at(v, jnp.asarray(0, jnp.int32))
+        stats = visit.count_visit(stats, is_node, is_leaf, prims, pushed.size)
+
+        top_ref, _, top_dist = short_stack.peek(st)
+        lim_after = visit.limit(ray, q, query)
+        skip = (top_dist > intersect.cull_bound(lim_after, ray.zero)) if cull else jnp.asarray(False)
+        empty = st.size == 0
+        mode_pop = jnp.where(empty, DONE, jnp.where(skip, POP, VISIT))
+        new_mode = jnp.where(descend, VISIT, mode_pop)
+        new_mode = jnp.where(visit.finished_early(q, query), DONE, new_mode)
+        new_cur = jnp.where(descend, near_ref, top_ref)
+        new_st = select(descend, pushed, select(empty, st, short_stack.drop_top(st)))
+        return new_mode, new_cur, new_st, q, stats, rec
+
+    mode, _, _, q, stats, rec = jax.lax.while_loop(cond, body, state0)
+    stats = stats._replace(exhausted=mode != DONE)
+    return Trace(q, stats, rec)

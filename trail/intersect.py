@@ -1,0 +1,242 @@
+"""The one ray-box and ray-triangle code path that every traversal and the brute force use.
+
+All functions here work on ONE ray (vmap happens at the API edge). A miss is t = +inf inside;
+the public boundary turns it into prim = -1.
+
+Rounding is named where it is handled:
+- the slab test's far distance is scaled by ``1 + 2 gamma(3)`` (Ize, JCGT 2013) so that a box
+  is never missed because of rounding in the slab distances;
+- the cull bound used against the best hit is scaled the same way, so a child that contains
+  the current best hit is never culled by it (the restart trail's counters stay valid when hits
+  lie on box faces: see ALGORITHM.md, "A shrinking ray removes children only from the far end").
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+WATERTIGHT, MOLLER_TRUMBORE = "watertight", "moller-trumbore"
+INTERSECTORS = (WATERTIGHT, MOLLER_TRUMBORE)
+
+
+def gamma(n: int, dtype) -> float:
+    eps = float(np.finfo(dtype).eps) / 2  # unit roundoff
+    return n * eps / (1 - n * eps)
+
+
+class Ray(NamedTuple):
+    """One ray with everything the tests precompute from it. The same Ray feeds every test of
+    every re-descent, so restarts see bit-identical child orders and hit decisions."""
+
+    org: jax.Array  # [3]
+    dir: jax.Array  # [3]
+    inv: jax.Array  # [3] 1/dir (+-inf for a zero component)
+    tmin: jax.Array  # []
+    tmax: jax.Array  # [] (-inf for an invalid ray: nothing is ever hit)
+    # watertight shear (Woop, Benthin, Wald 2013): axis permutation and shear constants
+    zero: jax.Array  # [] unsigned 0 for a valid ray: the operand of the rounding barrier
+    kx: jax.Array
+    ky: jax.Array
+    kz: jax.Array
+    sx: jax.Array
+    sy: jax.Array
+    sz: jax.Array
+
+
+def make_ray(org, dir, tmin, tmax) -> Ray:
+    """Precompute one ray. A ray with a NaN or inf component, a zero direction, a NaN tmin/tmax
+    or tmin > tmax is invalid: its tmax becomes -inf and every test misses."""
+    dt = org.dtype
+    finite = jnp.all(jnp.isfinite(org)) & jnp.all(jnp.isfinite(dir)) & jnp.any(dir != 0)
+    valid = finite & ~jnp.isnan(tmin) & ~jnp.isnan(tmax) & (tmin <= tmax)
+    tmax = jnp.where(valid, tmax, -jnp.inf).astype(dt)
+    tmin = jnp.where(valid, tmin, jnp.inf).astype(dt)
+    safe_dir = jnp.where(valid, dir, jnp.ones_like(dir))
+    inv = 1.0 / safe_dir  # exact +-inf for +-0 components
+    kz = jnp.argmax(jnp.abs(safe_dir)).astype(jnp.int32)
+    kx = (kz + 1) % 3
+    ky = (kx + 1) % 3
+    dz = safe_dir[kz]
+    # keep the winding: swap kx, ky when the dominant component is negative
+    kx, ky = jnp.where(dz < 0, ky, kx), jnp.where(dz < 0, kx, ky)
+    sx = safe_dir[kx] / dz
+    sy = safe_dir[ky] / dz
+    sz = jnp.asarray(1.0, dt) / dz
+    utype = jnp.uint64 if dt == jnp.float64 else jnp.uint32
+    zero = (~valid).astype(utype)
+    return Ray(org, dir, inv, tmin, tmax, zero, kx, ky, kz, sx, sy, sz)
+
+
+def rounded(x, zero):
+    """x, with the compiler forbidden to fuse it into a following add (no FMA contraction).
+
+    XLA's CPU backend lets LLVM contract a*b+c into an FMA wherever it likes, and it likes
+    different places in different programs: F, R(k) and the brute force would then disagree
+    in the last bit. OR-ing the bits with a runtime zero (``Ray.zero``, 0 for every valid ray;
+    an invalid ray hits nothing whatever its arithmetic) is an integer operation the compiler
+    cannot see through, so every product is rounded on its own, in every program."""
+    bits = jax.lax.bitcast_convert_type(x, zero.dtype)
+    return jax.lax.bitcast_convert_type(bits | zero, x.dtype)
+
+
+def cull_bound(t_best, zero):
+    """The largest entry distance a child may have and still be entered, given the best hit.
+    Conservative by 2 gamma(3) relative (and equal to t_best for t_best = +-inf)."""
+    g = gamma(3, t_best.dtype)
+    return t_best + rounded(jnp.abs(t_best) * (2 * g), zero)
+
+
+def box_entry(ray: Ray, lo, hi, t_best):
+    """Slab test of one ray against K boxes lo/hi [K, 3] (EMPTY slots: lo=+inf, hi=-inf).
+
+    Returns (t_entry [K], hit [K]): ``t_entry`` is the ray's entry distance clamped to tmin,
+    the key children are ordered by; ``hit`` says the box overlaps [tmin, cull_bound(t_best)].
+    Near/far planes are picked by the direction's sign, never by min/max, so an EMPTY box can
+    never produce t_near <= t_far; a zero direction component (inv = +-inf) with the origin on
+    a slab plane gives NaN, which is read as "inside that slab"."""
+    neg = jnp.signbit(ray.dir)
+    near_plane = jnp.where(neg, hi, lo)
+    far_plane = jnp.where(neg, lo, hi)
+    tn = (near_plane - ray.org) * ray.inv
+    tf = (far_plane - ray.org) * ray.inv
+    tn = jnp.where(jnp.isnan(tn), -jnp.inf, tn)
+    tf = jnp.where(jnp.isnan(tf), jnp.inf, tf)
+    t_near = jnp.max(tn, axis=-1)
+    t_far = jnp.min(tf, axis=-1)
+    t_far = t_far + rounded(jnp.abs(t_far) * (2 * gamma(3, t_far.dtype)), ray.zero)
+    t_entry = jnp.maximum(t_near, ray.tmin)
+    hit = (t_entry <= t_far) & (t_entry <= cull_bound(t_best, ray.zero)) & (t_far >= ray.tmin)
+    return t_entry, hit
+
+
+def _edge(ax, ay, bx, by, zero):
+    return rounded(ax * by, zero) - rounded(ay * bx, zero)
+
+
+def _cross(a, b, zero):
+    r = lambda x: rounded(x, zero)  # noqa: E731
+    return jnp.stack([r(a[..., 1] * b[..., 2]) - r(a[..., 2] * b[..., 1]),
+                      r(a[..., 2] * b[..., 0]) - r(a[..., 0] * b[..., 2]),
+                      r(a[..., 0] * b[..., 1]) - r(a[..., 1] * b[..., 0])], axis=-1)
+
+
+def _dot(a, b, zero):
+    p = rounded(a * b, zero)
+    return (p[..., 0] + p[..., 1]) + p[..., 2]
+
+
+def triangles_watertight(ray: Ray, tri):
+    """Watertight ray-triangle test (Woop, Benthin, Wald, JCGT 2013) against tri [K, 3, 3].
+
+    Returns (t, u, v) [K] each, t = +inf where there is no hit in [tmin, tmax]. Barycentrics
+    follow Embree: hit point = (1-u-v) v0 + u v1 + v v2. A triangle whose edge functions all
+    vanish (det = 0: degenerate or seen edge-on) is never hit. An edge function that is
+    exactly zero is recomputed in float64 when x64 is enabled, so edges shared by two
+    triangles are decided consistently."""
+    dt = tri.dtype
+    rel = tri - ray.org  # [K, 3 vertices, 3 axes]
+    az_ = rel[:, :, ray.kz]
+    z = ray.zero
+    ax_ = rel[:, :, ray.kx] - rounded(ray.sx * az_, z)
+    ay_ = rel[:, :, ray.ky] - rounded(ray.sy * az_, z)
+    A, B, C = 0, 1, 2
+    U = _edge(ax_[:, C], ay_[:, C], ax_[:, B], ay_[:, B], z)
+    V = _edge(ax_[:, A], ay_[:, A], ax_[:, C], ay_[:, C], z)
+    W = _edge(ax_[:, B], ay_[:, B], ax_[:, A], ay_[:, A], z)
+    if dt == jnp.float32 and jax.config.jax_enable_x64:
+        zero = (U == 0) | (V == 0) | (W == 0)
+        a64 = ax_.astype(jnp.float64)
+        b64 = ay_.astype(jnp.float64)
+        z64 = z.astype(jnp.uint64)
+        U = jnp.where(zero, _edge(a64[:, C], b64[:, C], a64[:, B], b64[:, B], z64).astype(dt), U)
+        V = jnp.where(zero, _edge(a64[:, A], b64[:, A], a64[:, C], b64[:, C], z64).astype(dt), V)
+        W = jnp.where(zero, _edge(a64[:, B], b64[:, B], a64[:, A], b64[:, A], z64).astype(dt), W)
+    inside = ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
+    det = U + V + W
+    zs = ray.sz * az_
+    T = (rounded(U * zs[:, A], z) + rounded(V * zs[:, B], z)) + rounded(W * zs[:, C], z)
+    rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
+    t = T * rcp
+    ok = inside & (det != 0) & (t >= ray.tmin) & (t <= ray.tmax)
+    return jnp.where(ok, t, jnp.inf), V * rcp, W * rcp
+
+
+def triangles_moller_trumbore(ray: Ray, tri):
+    """Moller-Trumbore (1997): fast, not watertight (rays through shared edges can slip)."""
+    v0, v1, v2 = tri[:, 0], tri[:, 1], tri[:, 2]
+    z = ray.zero
+    e1 = v1 - v0
+    e2 = v2 - v0
+    p = _cross(ray.dir, e2, z)
+    det = _dot(e1, p, z)
+    rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
+    s = ray.org - v0
+    u = _dot(s, p, z) * rcp
+    q = _cross(s, e1, z)
+    v = _dot(ray.dir, q, z) * rcp
+    t = _dot(e2, q, z) * rcp
+    ok = (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= ray.tmin) & (t <= ray.tmax)
+    return jnp.where(ok, t, jnp.inf), u, v
+
+
+def triangles(ray: Ray, tri, intersector: str):
+    if intersector == WATERTIGHT:
+        return triangles_watertight(ray, tri)
+    if intersector == MOLLER_TRUMBORE:
+        return triangles_moller_trumbore(ray, tri)
+    raise ValueError(f"intersector={intersector!r} is not one of {INTERSECTORS}")
+
+
+class Best(NamedTuple):
+    """The closest hit so far. Ties in t go to the smaller primitive id, so the answer does
+    not depend on the order in which leaves are visited."""
+
+    t: jax.Array
+    prim: jax.Array
+    u: jax.Array
+    v: jax.Array
+
+
+INT_MAX = np.iinfo(np.int32).max
+
+
+def no_hit(dtype) -> Best:
+    return Best(jnp.asarray(jnp.inf, dtype), jnp.asarray(INT_MAX, jnp.int32),
+                jnp.asarray(0, dtype), jnp.asarray(0, dtype))
+
+
+def closest_of(t, prim, u, v, valid) -> Best:
+    """Lexicographic minimum of (t, prim) over candidates [K] where valid."""
+    t = jnp.where(valid, t, jnp.inf)
+    tm = jnp.min(t)
+    pm = jnp.min(jnp.where(valid & (t == tm) & (tm < jnp.inf), prim, INT_MAX))
+    pick = valid & (prim == pm) & (t == tm)
+    um = jnp.sum(jnp.where(pick, u, 0))
+    vm = jnp.sum(jnp.where(pick, v, 0))
+    return Best(tm, pm, um, vm)
+
+
+def better(a: Best, b: Best):
+    """a is strictly better than b."""
+    return (a.t < b.t) | ((a.t == b.t) & (a.prim < b.prim))
+
+
+def merge(best: Best, cand: Best) -> Best:
+    take = better(cand, best)
+    return Best(*(jnp.where(take, c, o) for c, o in zip(cand, best)))
+
+
+def test_leaf(ray: Ray, bvh_tri, bvh_prim, first, count, max_leaf: int, t_limit, intersector: str):
+    """Test the triangles first ... first+count-1 (count <= max_leaf) against the ray.
+    Hits beyond t_limit are not accepted. Returns the leaf's best candidate."""
+    rows = first + jnp.arange(max_leaf, dtype=jnp.int32)
+    in_leaf = jnp.arange(max_leaf) < count
+    rows_c = jnp.where(in_leaf, rows, 0)
+    tri = bvh_tri[rows_c]
+    prim = bvh_prim[rows_c]
+    t, u, v = triangles(ray, tri, intersector)
+    return closest_of(t, prim, u, v, in_leaf & (t <= t_limit))

@@ -1,0 +1,127 @@
+"""The restart-trail traversal R(k): a short stack of k entries plus a restart trail.
+
+Per ray the state is the trail (``bvh.trail_words`` uint32 words), the short stack (k node
+references, their last-child bits in one uint32, and for ``cull="distance"`` k entry
+distances), the current reference and level, and the best hit.
+
+Descend at a node on ``level`` (counter c = trail[level]): sort the hit children; if c is the
+sentinel N-1 and some deeper counter is non-zero, keep only the farthest; otherwise drop the c
+nearest (see :mod:`trail.restart_trail` for why the deepest non-zero counter is read as a count).
+None left: pop. One left: set the counter to N-1 and enter it. Several: enter the nearest and
+push the others far to near, the farthest with its last-child bit.
+
+Pop: find the deepest level above the current one whose counter is not N-1 (none: done),
+increment it and clear every deeper counter; take the top entry (last-child bit: set that level
+to N-1); with an empty short stack, restart from the root.
+
+Stack culling (``cull``):
+- ``"none"``: entries are visited when popped;
+- ``"distance"``: each entry stores its entry distance and is skipped at pop once a closer hit
+  exists (it counts as finished);
+- ``"parent"``: instead of pushing the other children, push the node itself once; a pop
+  re-intersects it and the trail's counter says which children are finished. One entry per level,
+  no last-child bits, one extra step per re-intersection.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import intersect, short_stack, visit
+from . import restart_trail as rt
+from .bvh import BVH
+from .full_stack import DONE, POP, VISIT, Trace, select
+
+CULLS = ("none", "distance", "parent")
+MAX_STACK = 32
+
+
+def iteration_cap(bvh: BVH) -> int:
+    """Each reference is finished once; between two finishes a restart re-descends at most
+    ``depth + 1`` levels, and a culled pop costs one pop-only iteration."""
+    return (bvh.num_nodes * bvh.width + 2) * (bvh.depth + 3) * 2
+
+
+def trace(bvh: BVH, ray: intersect.Ray, *, k: int, cull: str, intersector: str, query: str,
+          record: int) -> Trace:
+    n = bvh.width
+    sentinel = jnp.asarray(n - 1, jnp.int32)
+    dt = ray.org.dtype
+    with_dist = cull == "distance"
+    st0 = short_stack.empty(k, with_last=cull != "parent", with_dist=with_dist, dtype=dt)
+    q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
+    valid = ray.tmax >= ray.tmin
+    zero = jnp.asarray(0, jnp.int32)
+    state0 = (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), zero,
+              rt.empty(n, bvh.trail_words), st0, q0, visit.zero_stats(), visit.empty_record(record))
+    cap = iteration_cap(bvh)
+
+    def cond(s):
+        return (s[0] != DONE) & (s[6].iterations < cap)
+
+    def body(s):
+        mode, cur, level, trail, st, q, stats, rec = s
+        lim = visit.limit(ray, q, query)
+        is_node = (mode == VISIT) & (cur >= 0)
+        is_leaf = (mode == VISIT) & (cur < 0)
+        v = visit.visit_node(bvh, ray, jnp.maximum(cur, 0), lim)
+        q, prims = visit.visit_leaf(bvh, ray, cur, q, lim, is_leaf, intersector, query)
+        rec = visit.record_leaf(rec, is_leaf, cur)
+
+        # descend
+        c = rt.get(trail, n, level)
+        keep_far = (c == sentinel) & ~rt.deeper_zero(trail, n, level)
+        first = jnp.where(keep_far, v.m - 1, c)
+        left = v.m - first
+        descend = is_node & (left >= 1)
+        enter_ref, _ = visit.child_at(v, first)
+        trail_down = jnp.where(left == 1, rt.set(trail, n, level, sentinel), trail)
+        if k > 0:
+            if cull == "parent":
+                n_push = jnp.where(descend & (left >= 2), 1, 0)
+
+                def entry(e):
+                    return jnp.broadcast_to(cur, e.shape), jnp.zeros(e.shape, bool), None
+            else:
+                n_push = jnp.where(descend, left - 1, 0)
+
+                def entry(e):
+                    ref, dist = visit.child_at(v, v.m - 1 - e)
+                    return ref, e == 0, dist
+
+            pushed = short_stack.push_many(st, n_push, entry)
+        else:
+            pushed = st
+        stats = visit.count_visit(stats, is_node, is_leaf, prims, pushed.size)
+
+        # pop
+        trail_up, p, found = rt.pop(trail, n, level - 1)
+        has = (st.size > 0) & found
+        top_ref, top_last, top_dist = short_stack.peek(st)
+        if cull != "parent":
+            trail_up = jnp.where(has & top_last, rt.set(trail_up, n, p, sentinel), trail_up)
+        if with_dist and k > 0:
+            skip = has & (top_dist > intersect.cull_bound(visit.limit(ray, q, query), ray.zero))
+        else:
+            skip = jnp.asarray(False)
+        restart = found & ~has
+        pop_level = p if cull == "parent" else p + 1
+        pop_mode = jnp.where(~found, DONE, jnp.where(skip, POP, VISIT))
+        pop_cur = jnp.where(has, top_ref, visit.ROOT)
+        pop_level = jnp.where(has, pop_level, 0)
+        popped = select(has, short_stack.drop_top(st), st) if k > 0 else st
+
+        new_mode = jnp.where(descend, VISIT, pop_mode)
+        new_mode = jnp.where(visit.finished_early(q, query), DONE, new_mode)
+        new = (new_mode,
+               jnp.where(descend, enter_ref, pop_cur),
+               jnp.where(descend, level + 1, pop_level),
+               jnp.where(descend, trail_down, trail_up),
+               select(descend, pushed, popped))
+        stats = stats._replace(restarts=stats.restarts + (~descend & restart).astype(jnp.int32))
+        return (*new, q, stats, rec)
+
+    mode, *_, q, stats, rec = jax.lax.while_loop(cond, body, state0)
+    stats = stats._replace(exhausted=mode != DONE)
+    return Trace(q, stats, rec)

@@ -106,8 +106,8 @@ def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, sta
         if algorithm == "full":
             return full_stack.trace(bvh, ray, cull=cull, intersector=intersector, query=query,
                                     record=record)
-        return restart.trace(bvh, ray, k=k, cull=cull, intersector=intersector, query=query,
-                             record=record)
+        return restart.trace(bvh, ray, capacity=k, cull=cull, intersector=intersector,
+                             query=query, record=record)
 
     tr = jax.vmap(one)(*flat)
     best = tr.query.best

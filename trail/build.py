@@ -4,8 +4,9 @@ Pipeline (all numpy-vectorised; no Python loop runs per triangle or per node):
 
 1. :func:`binary_sah` builds a binary tree over per-triangle boxes, one *level* at a time: every
    open node of the level is binned (``bins`` equal-width centroid bins on each axis), its best
-   SAH split is chosen, and all its triangles are partitioned at once (a stable in-place
-   partition of one permutation). Nodes are numbered in breadth-first order.
+   SAH split is chosen, and all its triangles are partitioned at once (a stable partition
+   within each node), in runs of whole nodes of ~16k triangles so that the work stays in
+   cache. Nodes are numbered in breadth-first order.
 2. :func:`collapse` turns the binary tree into an N-wide tree (N = 2 ... 16), again a level at a
    time: each wide node starts with the two children of a binary node and repeatedly replaces
    the interior child of largest surface area by its two children while slots remain.
@@ -16,11 +17,14 @@ Boxes are exact: the vertices are rounded to ``dtype`` first and the stored tria
 rounded vertices, boxes are unions of them computed in float64, then rounded outward.
 
 Measured on the 2-core build machine (numpy 2.4, float32, width 6, max_leaf 4, bins 16), with
-``/work/venv/bin/python -m trail.build /work/shared/scenes/bunny.ply 2`` and ``... 0``:
+``/work/venv/bin/python -m trail.build /work/shared/scenes/bunny.ply 3`` (and ``... 0``). The
+machine was shared (load average 6-8 on 2 cores), so the ranges are over repeated runs:
 
-* 1,043,264 triangles (bunny.ply subdivided twice): 7.1 s to build (binary SAH 6.1 s,
-  collapse 0.3 s), plus 12 s for ``check=True`` (:func:`trail.bvh.validate`, a Python walk).
-* 16,301 triangles (bunny.ply): 0.07 s to build, 0.2 s to validate.
+* 1,043,264 triangles (bunny.ply subdivided 3 times): build 13-23 s wall, 9-14 s CPU (binary
+  SAH ~95% of it, collapse 0.4-0.7 s), plus 19-32 s wall, 12-16 s CPU for ``check=True``
+  (:func:`trail.bvh.validate` walks the tree in Python). 1M random small triangles: 20-35 s
+  wall, 10-16 s CPU.
+* 16,301 triangles (bunny.ply): build 0.4-0.9 s wall, validate 0.2-0.7 s.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from .bvh import BVH, EMPTY, LEAF, MAX_LEAF, MAX_WIDTH, MIN_WIDTH, NODE, from_ar
 
 TRAVERSAL_COST = 1.0  # SAH cost of visiting a node, relative to intersecting one triangle
 MAX_BINS = 1024
+SPAN = 4.0  # exceeds the spread of coordinates normalised to the root box, all in [-1, 1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -72,7 +77,7 @@ class BinaryTree:
     ``lo``, ``hi`` [B, 3] float64 node boxes; ``left``, ``right`` [B] int64 child nodes (both -1
     for a leaf); ``start``, ``count`` [B] int64: the node's primitives are
     ``perm[start:start + count]``; ``perm`` [P] int64 primitive ids in leaf order; ``levels``:
-    levels of interior nodes (0 for an empty tree, 1 for a single leaf).
+    levels of nodes, leaves included (0 for an empty tree, 1 for a single leaf).
     """
 
     lo: np.ndarray
@@ -114,43 +119,20 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16) -> BinaryTree:
         return BinaryTree(z, z, e, e, e, e, perm, 0)
     mid = 0.5 * (lo.min(axis=0) + hi.max(axis=0))
     half = 0.5 * float((hi.max(axis=0) - lo.min(axis=0)).max()) or 1.0
-    span = 4.0  # exceeds the spread of normalised coordinates, all in [-1, 1]
     # the open nodes of one level, in perm order: rows seg_start ... + seg_count of perm;
-    # their primitives' ids, and normalised box lo, hi and centroid [9, n], grouped by node
+    # their primitives' ids, and normalised box lo, -hi and centroid [9, n], grouped by node
     items = perm.copy()
-    geom = np.concatenate([(lo - mid).T / half, (hi - mid).T / half], axis=0)
-    geom = np.concatenate([geom, 0.5 * (geom[:3] + geom[3:])], axis=0)
+    geom = np.concatenate([(lo - mid).T / half, (mid - hi).T / half], axis=0)
+    geom = np.concatenate([geom, 0.5 * (geom[:3] - geom[3:])], axis=0)
     seg_start = np.zeros(1, np.int64)
     seg_count = np.full(1, p, np.int64)
     base = 0  # node id of the level's first open node (breadth-first numbering)
     out = dict(left=[], right=[], start=[], count=[])
     while True:
         s_n = seg_count.size
-        offs = np.concatenate(([0], np.cumsum(seg_count)[:-1]))  # first item of each node
-        sid = np.repeat(np.arange(s_n), seg_count)  # node of each item
-        local = np.arange(items.size) - offs[sid]  # rank of each item within its node
-        ilo, ihi, icen = geom[:3], geom[3:6], geom[6:]
-        area = surface_area(np.minimum.reduceat(ilo, offs, axis=1).T,
-                            np.maximum.reduceat(ihi, offs, axis=1).T)
-        clo = np.minimum.reduceat(icen, offs, axis=1)
-        chi = np.maximum.reduceat(icen, offs, axis=1)
-        axis, plane, cost, bin_ = _best_splits(ilo, ihi, icen, sid, clo, chi, seg_count, bins,
-                                               span)
-        leaf = (seg_count == 1) | ((seg_count <= max_leaf)
-                                   & (seg_count * area <= TRAVERSAL_COST * area + cost))
-        split = ~leaf
-        middle = split & ~np.isfinite(cost)  # coincident centroids: split by position
-
-        # stable partition of each split node: left-going items first
-        goes_left = bin_[axis[sid], np.arange(items.size)] <= plane[sid]
-        goes_left = np.where(middle[sid], local < seg_count[sid] // 2, goes_left)
-        goes_left &= split[sid]
-        lcum = np.cumsum(goes_left) - goes_left  # lefts before each item (global)
-        lefts_before = lcum - lcum[offs][sid]  # ... within its node
-        n_left = np.add.reduceat(goes_left.astype(np.int64), offs)
-        new_local = np.where(goes_left, lefts_before,
-                             np.where(split[sid], n_left[sid] + local - lefts_before, local))
-        perm[seg_start[sid] + new_local] = items
+        split, n_left, items, geom = _split_level(items, geom, seg_count, max_leaf, bins)
+        perm[np.repeat(seg_start - np.cumsum(seg_count) + seg_count, seg_count)
+             + np.arange(items.size)] = items
 
         # children of the split nodes, numbered after this level
         k = np.flatnonzero(split)
@@ -163,11 +145,8 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16) -> BinaryTree:
         if not k.size:
             break
         base += s_n
-        dest = offs[sid] + new_local  # partitioned order; nodes keep their places
-        keep = split[sid]
-        items_new, geom_new = np.empty_like(items), np.empty_like(geom)
-        items_new[dest], geom_new[:, dest] = items, geom
-        items, geom = items_new[keep], geom_new[:, keep]
+        keep = np.repeat(split, seg_count)
+        items, geom = items[keep], geom[:, keep]
         nl = n_left[k]
         seg_start = np.stack([seg_start[k], seg_start[k] + nl], axis=1).ravel()
         seg_count = np.stack([nl, seg_count[k] - nl], axis=1).ravel()
@@ -196,16 +175,71 @@ def _node_boxes(lo, hi, tree, levels):
     return box_lo, box_hi
 
 
-def _best_splits(ilo, ihi, icen, sid, clo, chi, counts, bins, span):
+def _split_level(items, geom, counts, max_leaf, bins, chunk=1 << 14):
+    """Decide and perform the splits of one level's open nodes.
+
+    ``items`` [n] primitive ids and ``geom`` [9, n] their normalised lo, -hi, centroid, grouped
+    by node; ``counts`` [S] items per node. Returns split [S] (False: the node is a leaf),
+    n_left [S] (items going to the left child) and items, geom with every split node's items
+    partitioned, left ones first (stable). Runs of whole nodes of about ``chunk`` items are
+    handled one at a time so that the working arrays stay in cache (about 1.5x faster at 1M
+    triangles); nodes are independent, so the result does not depend on the chunking beyond
+    the rounding in :func:`_running_area`.
+    """
+    ends = np.cumsum(counts)
+    cuts = np.searchsorted(ends, np.arange(chunk, ends[-1], chunk), side="left") + 1
+    cuts = np.unique(np.concatenate(([0], cuts[cuts < counts.size], [counts.size])))
+    parts = []
+    for s0, s1 in zip(cuts[:-1], cuts[1:]):
+        i0, i1 = (ends[s0 - 1] if s0 else 0), ends[s1 - 1]
+        parts.append(_split_nodes(items[i0:i1], geom[:, i0:i1], counts[s0:s1], max_leaf, bins))
+    split, n_left, items, geom = zip(*parts)
+    return (np.concatenate(split), np.concatenate(n_left), np.concatenate(items),
+            np.concatenate(geom, axis=1))
+
+
+def _split_nodes(items, geom, counts, max_leaf, bins):
+    """:func:`_split_level` for one run of whole nodes."""
+    s_n = counts.size
+    offs = np.concatenate(([0], np.cumsum(counts)[:-1]))  # first item of each node
+    local = np.arange(items.size) - np.repeat(offs, counts)  # rank of each item in its node
+    ilo, neg_hi, icen = geom[:3], geom[3:6], geom[6:]
+    area = surface_area(np.minimum.reduceat(ilo, offs, axis=1).T,
+                        -np.minimum.reduceat(neg_hi, offs, axis=1).T)
+    clo = np.minimum.reduceat(icen, offs, axis=1)
+    chi = np.maximum.reduceat(icen, offs, axis=1)
+    axis, plane, cost, bin_ = _best_splits(ilo, neg_hi, icen, clo, chi, counts, bins)
+    leaf = (counts == 1) | ((counts <= max_leaf) & (counts * area <= TRAVERSAL_COST * area + cost))
+    split = ~leaf
+    middle = split & ~np.isfinite(cost)  # coincident centroids: split by position
+
+    # stable partition of each split node: left-going items first
+    goes_left = bin_[np.repeat(axis, counts), np.arange(items.size)] <= np.repeat(plane, counts)
+    goes_left = np.where(np.repeat(middle, counts), local < np.repeat(counts // 2, counts),
+                         goes_left)
+    goes_left &= np.repeat(split, counts)
+    n_left = np.add.reduceat(goes_left.astype(np.int64), offs)
+    lcum = np.cumsum(goes_left) - goes_left  # lefts before each item (in the run)
+    lefts_before = lcum - np.repeat(lcum[offs], counts)  # ... within its node
+    rights_before = local - lefts_before
+    dest = np.where(goes_left, lefts_before, np.repeat(n_left, counts) + rights_before)
+    dest += np.repeat(offs, counts)  # leaves: n_left = 0, nothing goes left, dest = own place
+    items_new, geom_new = np.empty_like(items), np.empty_like(geom)
+    items_new[dest], geom_new[:, dest] = items, geom
+    return split, n_left, items_new, geom_new
+
+
+def _best_splits(ilo, neg_hi, icen, clo, chi, counts, bins):
     """Best binned SAH split of every open node, in O(items) numpy work.
 
-    Items: boxes ilo, ihi [3, n], centroids icen [3, n], node sid [n]. Nodes: centroid bounds
-    clo, chi [3, S], primitive counts [S]. A node of ``c`` primitives gets ``min(bins, c)``
-    equal-width bins per axis; the bins of all nodes lie end to end in flat arrays [3, T].
+    Items (grouped by node): boxes as ilo, neg_hi = -hi [3, n], centroids icen [3, n]. Nodes:
+    centroid bounds clo, chi [3, S], primitive counts [S]. A node of ``c`` primitives gets
+    ``min(bins, c)`` equal-width bins per axis; the bins of all nodes lie end to end in flat
+    arrays [3, T].
     Returns axis [S], plane [S] (items in bins <= plane go left), the cost [S] = sum over both
     sides of surface area * primitives (+inf where no plane separates the centroids; ties go to
     the lowest axis, then the lowest plane), and the bin of every item on every axis [3, n].
-    ``span`` exceeds the spread of every coordinate of every box (see :func:`_running_area`).
+    Coordinates are normalised to the root box, within [-1, 1].
     """
     s_n = counts.size
     nbin = np.minimum(bins, counts)
@@ -217,15 +251,15 @@ def _best_splits(ilo, ihi, icen, sid, clo, chi, counts, bins, span):
     ext = chi - clo
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(ext > 0, nbin / np.where(ext > 0, ext, 1.0), 0.0)
-    b = ((icen - clo[:, sid]) * scale[:, sid]).astype(np.int64)
-    b = np.minimum(np.maximum(b, 0), nbin[sid] - 1)  # [3, n]
+    b = (icen - np.repeat(clo, counts, axis=1)) * np.repeat(scale, counts, axis=1)
+    b = np.minimum(np.maximum(b.astype(np.int64), 0), np.repeat(nbin - 1, counts))  # [3, n]
 
     # per split axis a and flat bin t: primitive count, and box as 6 minima (lo, -hi)
     cnt = np.empty((3, t_n), np.int64)
     box = np.full((6, 3, t_n), np.inf)
-    neg_hi = -ihi
+    first_bin = np.repeat(boff, counts)
     for a in range(3):
-        key = boff[sid] + b[a]
+        key = first_bin + b[a]
         cnt[a] = np.bincount(key, minlength=t_n)
         for c in range(3):
             np.minimum.at(box[c, a], key, ilo[c])
@@ -234,8 +268,8 @@ def _best_splits(ilo, ihi, icen, sid, clo, chi, counts, bins, span):
     cs = np.cumsum(cnt, axis=1)
     n_l = cs - (cs[:, boff] - cnt[:, boff])[:, bseg]  # primitives in bins <= this one
     n_r = counts[bseg] - n_l  # ... in the bins after it
-    a_l = _running_area(box, bseg, +1, span)
-    a_r = _running_area(box[..., ::-1], bseg[::-1], -1, span)[:, ::-1]
+    a_l = _running_area(box, bseg, +1, SPAN)
+    a_r = _running_area(box[..., ::-1], bseg[::-1], -1, SPAN)[:, ::-1]
     a_r = np.concatenate((a_r[:, 1:], np.zeros((3, 1))), axis=1)  # the bins after this one
     ok = (bpos < nbin[bseg] - 1) & (n_l > 0) & (n_r > 0)
     cost = np.where(ok, a_l * n_l + a_r * n_r, np.inf)  # [3, T]
@@ -254,16 +288,19 @@ def _running_area(box, seg, direction, span):
     ``box`` [6, 3, T]: bin boxes as 6 minima (lo xyz, -hi xyz) per split axis and flat bin;
     ``seg`` [T]: the node of each bin, ascending if direction=+1 (left sweep), descending if -1
     (a right sweep, on reversed arrays). np.minimum.accumulate does not restart, so every
-    (axis, node) run is first shifted below all earlier ones by a multiple of ``span``, which
-    must exceed the spread of the finite coordinates. Entries before the first non-empty bin of
+    node's run is first shifted below all earlier ones by a multiple of ``span``, which must
+    exceed the spread of the finite coordinates. Entries before the first non-empty bin of
     their node come out wrong (they see an earlier node); callers only use entries with
     primitives at or before them. The rounding of the shift is far below what the SAH needs.
     """
     s_n = int(seg.max()) + 1 if seg.size else 1
-    order = np.arange(3)[:, None] * s_n + (seg if direction > 0 else s_n - 1 - seg)
-    shift = span * order  # [3, T]
-    m = np.minimum.accumulate(box - shift, axis=2)
-    d = np.maximum(-(m[3:] + m[:3]) - 2.0 * shift, 0.0)  # hi - lo [3 coordinates, 3, T]
+    shift = span * (seg if direction > 0 else s_n - 1 - seg).astype(np.float64)  # [T]
+    m = np.subtract(box, shift)
+    np.minimum.accumulate(m, axis=2, out=m)
+    d = np.add(m[3:], m[:3])
+    d += 2.0 * shift
+    np.negative(d, out=d)
+    np.maximum(d, 0.0, out=d)  # hi - lo [3 coordinates, 3, T]
     return 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
 
 
@@ -303,8 +340,9 @@ def collapse(binary: BinaryTree, width: int) -> WideTree:
                         np.zeros((1, width), np.int8), np.zeros((1, width), np.int64),
                         np.zeros((1, width), np.int64), 1)
     interior = binary.left >= 0
+    area = surface_area(binary.lo, binary.hi)
     if interior[0]:
-        slots = _expand(binary, np.zeros(1, np.int64), width)
+        slots = _expand(binary, area, np.zeros(1, np.int64), width)
     else:  # a single leaf
         slots = np.full((1, width), -1, np.int64)
         slots[0, 0] = 0
@@ -326,17 +364,17 @@ def collapse(binary: BinaryTree, width: int) -> WideTree:
         if not parents.size:
             break
         base += k_n
-        slots = _expand(binary, parents, width)
+        slots = _expand(binary, area, parents, width)
     cat = {key: np.concatenate(v) for key, v in rows.items()}
     return WideTree(**cat, depth=len(rows["kind"]))
 
 
-def _expand(binary: BinaryTree, parents, width):
+def _expand(binary: BinaryTree, area, parents, width):
     """Child slots [K, width] (binary node ids, -1 free) of the wide nodes standing for the
-    binary interior nodes ``parents`` [K], by greedy expansion (see :func:`collapse`)."""
+    binary interior nodes ``parents`` [K], by greedy expansion (see :func:`collapse`);
+    ``area`` [B] is the surface area of every binary node."""
     left, right = binary.left, binary.right
     interior = left >= 0
-    area = surface_area(binary.lo, binary.hi)
     k_n = parents.size
     slots = np.full((k_n, width), -1, np.int64)
     slots[:, 0], slots[:, 1] = left[parents], right[parents]
@@ -476,28 +514,41 @@ def _check_faces(faces, n_vertices):
 
 
 def _main(argv):
+    """Time build(check=False) phase by phase, then validate():
+    ``python -m trail.build [mesh.ply] [subdivisions] [width]``."""
     import trimesh
 
     path = argv[1] if len(argv) > 1 else "/work/shared/scenes/bunny.ply"
     mesh = trimesh.load(path, force="mesh")
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    for _ in range(int(argv[2]) if len(argv) > 2 else 2):
+    for _ in range(int(argv[2]) if len(argv) > 2 else 3):
         v, f = trimesh.remesh.subdivide(v, f)
     width = int(argv[3]) if len(argv) > 3 else 6
-    tri = v.astype(np.float32)[f].astype(np.float64)
-    t0 = time.perf_counter()
-    binary = binary_sah(tri.min(axis=1), tri.max(axis=1))
-    t1 = time.perf_counter()
+    clock = [(time.perf_counter(), time.process_time())]
+
+    def lap():
+        clock.append((time.perf_counter(), time.process_time()))
+        return clock[-1][0] - clock[-2][0]
+
+    tri = _check_vertices(v, np.float32)[_check_faces(f, v.shape[0])]
+    tri64 = tri.astype(np.float64)
+    t_in = lap()
+    binary = binary_sah(tri64.min(axis=1), tri64.max(axis=1))
+    t_sah = lap()
     wide = collapse(binary, width)
-    t2 = time.perf_counter()
-    bvh = build(v, f, width, check=False)
-    t3 = time.perf_counter()
+    t_collapse = lap()
+    lo, hi = round_outward(wide.lo, wide.hi, np.float32)
+    bvh = from_arrays(lo, hi, wide.kind, wide.index, wide.count, tri[binary.perm], binary.perm,
+                      width=width, check=False)
+    t_out = lap()
     bvh.validate()
-    t4 = time.perf_counter()
-    print(f"{f.shape[0]} triangles, width {width}: binary_sah {t1 - t0:.2f} s "
-          f"({binary.num_nodes} nodes, {binary.levels} levels), collapse {t2 - t1:.2f} s "
-          f"({wide.kind.shape[0]} nodes, depth {wide.depth}), build {t3 - t2:.2f} s, "
-          f"validate {t4 - t3:.2f} s")
+    t_check = lap()
+    wall, cpu = (clock[-2][i] - clock[0][i] for i in (0, 1))
+    print(f"{f.shape[0]} triangles, width {width}: build {wall:.2f} s wall, {cpu:.2f} s CPU "
+          f"(inputs {t_in:.2f} s, binary_sah {t_sah:.2f} s: {binary.num_nodes} nodes in "
+          f"{binary.levels} levels, collapse {t_collapse:.2f} s: {bvh.num_nodes} nodes, depth "
+          f"{bvh.depth}, arrays {t_out:.2f} s); validate {t_check:.2f} s wall, "
+          f"{clock[-1][1] - clock[-2][1]:.2f} s CPU")
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ import dataclasses
 import math
 
 import jax
+import jax.numpy  # noqa: F401 (jax.numpy.asarray below)
 import numpy as np
 
 EMPTY, NODE, LEAF = 0, 1, 2
@@ -136,7 +137,15 @@ def from_arrays(lo, hi, kind, index, count, tri, prim, *, width=None, check=True
     bvh = BVH(**arrays, width=n, depth=depth, max_leaf=max(1, max_leaf))
     if check:
         validate(bvh)
-    return bvh
+    return on_device(bvh)
+
+
+def on_device(bvh: BVH) -> BVH:
+    """The BVH with its arrays as JAX arrays (so repeated traversals transfer nothing)."""
+    if bvh.tri.dtype == np.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("a float64 BVH needs jax_enable_x64 (jax.config.update('jax_enable_x64', True) "
+                         "or the jax.enable_x64() context); build with dtype=np.float32 otherwise")
+    return dataclasses.replace(bvh, **{f: jax.numpy.asarray(getattr(bvh, f)) for f in ARRAY_FIELDS})
 
 
 def _depth(kind: np.ndarray, index: np.ndarray) -> int:
@@ -271,3 +280,43 @@ def validate(bvh: BVH) -> None:
     leaf_counts = count[kind == LEAF]
     if leaf_counts.size and leaf_counts.max() > bvh.max_leaf:
         raise InvalidBVH(f"static max_leaf={bvh.max_leaf} but a leaf holds {leaf_counts.max()} triangles")
+
+
+def next_bucket(n: int, *, minimum: int = 8) -> int:
+    """The bucket size an array of n rows is padded to: the next power of two (>= minimum)."""
+    return max(minimum, 1 << max(0, int(n) - 1).bit_length())
+
+
+def pad(bvh: BVH, *, width: int | None = None, nodes: int | None = None,
+        triangles: int | None = None) -> BVH:
+    """The same tree in larger arrays: extra EMPTY slots per node (``width``), extra all-EMPTY
+    node rows (``nodes``) and extra unreferenced triangle rows (``triangles``, prim = -1).
+
+    Traversals give the same answers on the padded BVH; array shapes are what jit compiles
+    for, so padding trees into a few bucket sizes lets thousands of trees share a handful of
+    compiled traversals. Note that a width-padded BVH is a different N-wide BVH to R(k) unless
+    the traversal is told the original width (the trail encoding depends on N)."""
+    a = bvh.to_numpy()
+    n0, m0, p0 = bvh.width, bvh.num_nodes, bvh.num_triangles
+    n = n0 if width is None else int(width)
+    m = m0 if nodes is None else int(nodes)
+    p = p0 if triangles is None else int(triangles)
+    if n < n0 or m < m0 or p < p0:
+        raise ValueError(f"pad(width={n}, nodes={m}, triangles={p}) is smaller than the BVH "
+                         f"(width={n0}, nodes={m0}, triangles={p0})")
+    if not n <= MAX_WIDTH:
+        raise ValueError(f"width={n} is outside {MIN_WIDTH}...{MAX_WIDTH}")
+    dt = a["tri"].dtype
+    lo = np.full((m, n, 3), np.inf, dt)
+    hi = np.full((m, n, 3), -np.inf, dt)
+    kind = np.zeros((m, n), np.int8)
+    index = np.zeros((m, n), np.int32)
+    count = np.zeros((m, n), np.int32)
+    for arr, src in ((lo, "lo"), (hi, "hi"), (kind, "kind"), (index, "index"), (count, "count")):
+        arr[:m0, :n0] = a[src]
+    tri = np.zeros((p, 3, 3), dt)
+    tri[:p0] = a["tri"]
+    prim = np.full(p, -1, np.int32)
+    prim[:p0] = a["prim"]
+    return on_device(BVH(lo=lo, hi=hi, kind=kind, index=index, count=count, tri=tri, prim=prim,
+                         width=n, depth=bvh.depth, max_leaf=bvh.max_leaf))

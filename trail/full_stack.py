@@ -36,7 +36,8 @@ def iteration_cap(bvh: BVH) -> int:
 
 def trace(bvh: BVH, ray: intersect.Ray, *, cull: bool, intersector: str, query: str,
           record: int) -> Trace:
-    st0 = short_stack.empty(bvh.full_stack_size, with_last=False, with_dist=cull, dtype=ray.org.dtype)
+    cap_stack = bvh.full_stack_size
+    st0 = short_stack.empty(cap_stack, cap_stack, with_last=False, with_dist=cull, dtype=ray.org.dtype)
     q0 = visit.Query(intersect.no_hit(ray.org.dtype), jnp.asarray(0, jnp.int32))
     valid = ray.tmax >= ray.tmin
     state0 = (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), st0, q0,
@@ -62,7 +63,7 @@ def trace(bvh: BVH, ray: intersect.Ray, *, cull: bool, intersector: str, query: 
             ref, dist = visit.child_at(v, v.m - 1 - e)
             return ref, jnp.zeros(e.shape, bool), dist
 
-        pushed = short_stack.push_many(st, n_push, entry)
+        pushed = short_stack.push_many(st, n_push, entry, cap_stack)
         near_ref, _ = visit.child_at(v, jnp.asarray(0, jnp.int32))
         stats = visit.count_visit(stats, is_node, is_leaf, prims, pushed.size)
 
@@ -74,7 +75,7 @@ def trace(bvh: BVH, ray: intersect.Ray, *, cull: bool, intersector: str, query: 
         new_mode = jnp.where(descend, VISIT, mode_pop)
         new_mode = jnp.where(visit.finished_early(q, query), DONE, new_mode)
         new_cur = jnp.where(descend, near_ref, top_ref)
-        new_st = select(descend, pushed, select(empty, st, short_stack.drop_top(st)))
+        new_st = select(descend, pushed, select(empty, st, short_stack.drop_top(st, cap_stack)))
         return new_mode, new_cur, new_st, q, stats, rec
 
     mode, _, _, q, stats, rec = jax.lax.while_loop(cond, body, state0)

@@ -43,18 +43,25 @@ def iteration_cap(bvh: BVH) -> int:
     return (bvh.num_nodes * bvh.width + 2) * (bvh.depth + 3) * 2
 
 
-def trace(bvh: BVH, ray: intersect.Ray, *, k: int, cull: str, intersector: str, query: str,
-          record: int) -> Trace:
-    n = bvh.width
-    sentinel = jnp.asarray(n - 1, jnp.int32)
+def trace(bvh: BVH, ray: intersect.Ray, *, capacity: int, cull: str, intersector: str,
+          query: str, record: int, k=None, width=None, words: int | None = None) -> Trace:
+    """Trace one ray. ``capacity`` (static) sizes the short stack's arrays; ``k`` (default
+    capacity) is its logical size and ``width`` (default bvh.width) the trail's N: either may be
+    a traced int32, so that one compiled program serves a whole range of them (the harness
+    runs trees of every width padded into a 16-wide layout). ``words`` overrides the trail's
+    static word count (default: what bvh.depth needs at this width)."""
+    k = capacity if k is None else k
+    lay = rt.Layout(bvh.width if width is None else width)
+    sentinel = lay.sentinel
+    words = bvh.trail_words if words is None else words
     dt = ray.org.dtype
     with_dist = cull == "distance"
-    st0 = short_stack.empty(k, with_last=cull != "parent", with_dist=with_dist, dtype=dt)
+    st0 = short_stack.empty(capacity, k, with_last=cull != "parent", with_dist=with_dist, dtype=dt)
     q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
     valid = ray.tmax >= ray.tmin
     zero = jnp.asarray(0, jnp.int32)
     state0 = (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), zero,
-              rt.empty(n, bvh.trail_words), st0, q0, visit.zero_stats(), visit.empty_record(record))
+              rt.empty(words), st0, q0, visit.zero_stats(), visit.empty_record(record))
     cap = iteration_cap(bvh)
 
     def cond(s):
@@ -70,14 +77,14 @@ def trace(bvh: BVH, ray: intersect.Ray, *, k: int, cull: str, intersector: str, 
         rec = visit.record_leaf(rec, is_leaf, cur)
 
         # descend
-        c = rt.get(trail, n, level)
-        keep_far = (c == sentinel) & ~rt.deeper_zero(trail, n, level)
+        c = rt.get(trail, lay, level)
+        keep_far = (c == sentinel) & ~rt.deeper_zero(trail, lay, level)
         first = jnp.where(keep_far, v.m - 1, c)
         left = v.m - first
         descend = is_node & (left >= 1)
         enter_ref, _ = visit.child_at(v, first)
-        trail_down = jnp.where(left == 1, rt.set(trail, n, level, sentinel), trail)
-        if k > 0:
+        trail_down = jnp.where(left == 1, rt.set(trail, lay, level, sentinel), trail)
+        if capacity > 0:
             if cull == "parent":
                 n_push = jnp.where(descend & (left >= 2), 1, 0)
 
@@ -90,18 +97,18 @@ def trace(bvh: BVH, ray: intersect.Ray, *, k: int, cull: str, intersector: str, 
                     ref, dist = visit.child_at(v, v.m - 1 - e)
                     return ref, e == 0, dist
 
-            pushed = short_stack.push_many(st, n_push, entry)
+            pushed = short_stack.push_many(st, n_push, entry, k)
         else:
             pushed = st
         stats = visit.count_visit(stats, is_node, is_leaf, prims, pushed.size)
 
         # pop
-        trail_up, p, found = rt.pop(trail, n, level - 1)
+        trail_up, p, found = rt.pop(trail, lay, level - 1)
         has = (st.size > 0) & found
         top_ref, top_last, top_dist = short_stack.peek(st)
         if cull != "parent":
-            trail_up = jnp.where(has & top_last, rt.set(trail_up, n, p, sentinel), trail_up)
-        if with_dist and k > 0:
+            trail_up = jnp.where(has & top_last, rt.set(trail_up, lay, p, sentinel), trail_up)
+        if with_dist and capacity > 0:
             skip = has & (top_dist > intersect.cull_bound(visit.limit(ray, q, query), ray.zero))
         else:
             skip = jnp.asarray(False)
@@ -110,7 +117,7 @@ def trace(bvh: BVH, ray: intersect.Ray, *, k: int, cull: str, intersector: str, 
         pop_mode = jnp.where(~found, DONE, jnp.where(skip, POP, VISIT))
         pop_cur = jnp.where(has, top_ref, visit.ROOT)
         pop_level = jnp.where(has, pop_level, 0)
-        popped = select(has, short_stack.drop_top(st), st) if k > 0 else st
+        popped = select(has, short_stack.drop_top(st, k), st) if capacity > 0 else st
 
         new_mode = jnp.where(descend, VISIT, pop_mode)
         new_mode = jnp.where(visit.finished_early(q, query), DONE, new_mode)

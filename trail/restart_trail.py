@@ -26,102 +26,107 @@ from __future__ import annotations
 import jax.lax as lax
 import jax.numpy as jnp
 
-from .bvh import levels_per_word, trail_bits
+from .bvh import MAX_TRAIL_WORDS, trail_bits
 
 U32 = jnp.uint32
+I32 = jnp.int32
+MAX_BITS = trail_bits(16)
 
 
-def _place(width: int, level):
-    lpw = levels_per_word(width)
-    b = trail_bits(width)
-    return level // lpw, ((level % lpw) * b).astype(U32)
+class Layout:
+    """Bits per counter, levels per word and the sentinel for a width that is either a Python
+    int (everything below folds to constants: the production path) or a traced int32 (one
+    compiled traversal serves every width: the property harness)."""
+
+    def __init__(self, width):
+        if isinstance(width, int):
+            self.bits = jnp.asarray(trail_bits(width), I32)
+        else:
+            w = jnp.asarray(width, I32)
+            self.bits = jnp.maximum(1, 32 - lax.clz((w - 1).astype(U32)).astype(I32))
+        self.width = jnp.asarray(width, I32)
+        self.lpw = 32 // self.bits
+        self.sentinel = self.width - 1
+        self.mask = (U32(1) << self.bits.astype(U32)) - U32(1)
+        fields = jnp.arange(32, dtype=I32)
+        live = fields < self.lpw
+        shifts = (fields * self.bits).astype(U32)
+        self.low = jnp.sum(jnp.where(live, U32(1) << jnp.minimum(shifts, U32(31)), U32(0)), dtype=U32)
+        self.pattern = jnp.sum(jnp.where(live, self.sentinel.astype(U32) << jnp.minimum(shifts, U32(31)),
+                                         U32(0)), dtype=U32)
+        used_bits = (self.lpw * self.bits).astype(U32)
+        self.used = jnp.where(used_bits >= 32, U32(0xFFFFFFFF), (U32(1) << used_bits) - U32(1))
+
+    def place(self, level):
+        level = jnp.asarray(level, I32)
+        return level // self.lpw, ((level % self.lpw) * self.bits).astype(U32)
 
 
-def _mask(width: int):
-    return U32((1 << trail_bits(width)) - 1)
-
-
-def empty(width: int, words: int):
+def empty(words: int):
     return jnp.zeros((words,), U32)
 
 
-def get(trail, width: int, level):
-    w, sh = _place(width, level)
-    word = jnp.sum(jnp.where(jnp.arange(trail.shape[0]) == w, trail, U32(0)), dtype=U32)
-    return ((word >> sh) & _mask(width)).astype(jnp.int32)
+def _select(trail, w):
+    return jnp.sum(jnp.where(jnp.arange(trail.shape[0]) == w, trail, U32(0)), dtype=U32)
 
 
-def set(trail, width: int, level, value):
-    w, sh = _place(width, level)
-    cleared = trail & ~(_mask(width) << sh)
-    updated = cleared | (value.astype(U32) << sh)
+def get(trail, lay: Layout, level):
+    w, sh = lay.place(level)
+    return ((_select(trail, w) >> sh) & lay.mask).astype(I32)
+
+
+def set(trail, lay: Layout, level, value):
+    w, sh = lay.place(level)
+    word = _select(trail, w)
+    updated = (word & ~(lay.mask << sh)) | (jnp.asarray(value).astype(U32) << sh)
     return jnp.where(jnp.arange(trail.shape[0]) == w, updated, trail)
 
 
-def _above(width: int, level, inclusive: bool):
-    """Per word, the bit mask of the fields of levels > level (>= level if inclusive)."""
-    lpw = levels_per_word(width)
-    b = trail_bits(width)
-    w, sh = _place(width, level)
-    first = sh if inclusive else sh + U32(b)
-    # bits [first, 32) of word w; all bits of later words; none of earlier ones
-    used = U32((1 << (lpw * b)) - 1) if lpw * b < 32 else U32(0xFFFFFFFF)
-    in_word = jnp.where(first >= 32, U32(0), (U32(0xFFFFFFFF) << jnp.minimum(first, U32(31))) & used)
-    return w, in_word, used
-
-
-def deeper_zero(trail, width: int, level):
-    """True when every counter deeper than ``level`` is zero."""
-    w, in_word, used = _above(width, level, inclusive=False)
+def _deeper_masks(trail, lay: Layout, level):
+    """Per word, the bits of the counters of levels deeper than ``level``."""
+    w, sh = lay.place(level)
+    first = sh + lay.bits.astype(U32)
+    in_word = jnp.where(first >= 32, U32(0), (U32(0xFFFFFFFF) << jnp.minimum(first, U32(31))) & lay.used)
     i = jnp.arange(trail.shape[0])
-    masks = jnp.where(i < w, U32(0), jnp.where(i == w, in_word, used))
-    return jnp.all((trail & masks) == 0)
+    return jnp.where(i < w, U32(0), jnp.where(i == w, in_word, lay.used))
 
 
-def _field_low_bits(width: int):
-    b = trail_bits(width)
-    lpw = levels_per_word(width)
-    return sum(1 << (f * b) for f in range(lpw))
+def deeper_zero(trail, lay: Layout, level):
+    """True when every counter deeper than ``level`` is zero."""
+    return jnp.all((trail & _deeper_masks(trail, lay, level)) == 0)
 
 
-def pop(trail, width: int, below):
+def pop(trail, lay: Layout, below):
     """The pop's trail update. Finds the deepest level p <= ``below`` whose counter is not the
     sentinel N-1, increments it and clears every deeper counter.
 
     Returns (trail', p, found); ``found`` False means the traversal is done (trail unchanged).
     ``below`` < 0 (a pop from the root) finds nothing."""
-    b = trail_bits(width)
-    lpw = levels_per_word(width)
-    words = trail.shape[0]
-    sentinel_pattern = U32(sum((width - 1) << (f * b) for f in range(lpw)))
-    low = U32(_field_low_bits(width))
-    x = trail ^ sentinel_pattern  # a field is zero exactly where its counter is the sentinel
+    x = trail ^ lay.pattern  # a field is zero exactly where its counter is the sentinel
     y = x
-    for s in range(1, b):
-        y = y | (x >> U32(s))
-    not_sentinel = y & low  # low bit of each field set where counter != N-1
-    # keep levels <= below
-    limit = jnp.maximum(below, -1)
-    wl, shl = _place(width, jnp.maximum(limit, 0))
-    i = jnp.arange(words)
-    upto = jnp.where(shl + U32(b) >= 32, U32(0xFFFFFFFF), (U32(1) << (shl + U32(b))) - U32(1))
+    for s in range(1, MAX_BITS):
+        y = y | jnp.where(s < lay.bits, x >> U32(s), U32(0))
+    not_sentinel = y & lay.low  # low bit of each field set where counter != N-1
+    below = jnp.asarray(below, I32)
+    wl, shl = lay.place(jnp.maximum(below, 0))
+    i = jnp.arange(trail.shape[0])
+    top = shl + lay.bits.astype(U32)
+    upto = jnp.where(top >= 32, U32(0xFFFFFFFF), (U32(1) << jnp.minimum(top, U32(31))) - U32(1))
     keep = jnp.where(i < wl, U32(0xFFFFFFFF), jnp.where(i == wl, upto, U32(0)))
-    keep = jnp.where(limit < 0, U32(0), keep)
-    cand = not_sentinel & keep
-    top_bit = 31 - lax.clz(cand).astype(jnp.int32)
-    level_in_word = jnp.where(cand != 0, top_bit // b, -1)
-    levels = jnp.where(cand != 0, i * lpw + level_in_word, -1)
-    p = jnp.max(levels).astype(jnp.int32)
+    cand = not_sentinel & jnp.where(below < 0, U32(0), keep)
+    top_bit = 31 - lax.clz(cand).astype(I32)
+    levels = jnp.where(cand != 0, i * lay.lpw + top_bit // lay.bits, -1)
+    p = jnp.max(levels).astype(I32)
     found = p >= 0
     pc = jnp.maximum(p, 0)
-    inc = get(trail, width, pc) + 1
-    t2 = set(trail, width, pc, inc)
-    w, in_word, used = _above(width, pc, inclusive=False)
-    clear = jnp.where(i < w, U32(0), jnp.where(i == w, in_word, used))
-    t2 = t2 & ~clear
-    return jnp.where(found, t2, trail), p, found
+    bumped = set(trail, lay, pc, get(trail, lay, pc) + 1)
+    bumped = bumped & ~_deeper_masks(trail, lay, pc)
+    return jnp.where(found, bumped, trail), p, found
 
 
-def unpack(trail, width: int, levels: int):
+def unpack(trail, lay: Layout, levels: int):
     """All counters as an int array [levels] (for instrumentation and tests)."""
-    return jnp.stack([get(trail, width, jnp.asarray(lv)) for lv in range(max(levels, 1))])[:levels]
+    return jnp.stack([get(trail, lay, lv) for lv in range(max(levels, 1))])[:levels]
+
+
+__all__ = ["Layout", "MAX_TRAIL_WORDS", "deeper_zero", "empty", "get", "pop", "set", "unpack"]

@@ -1,0 +1,185 @@
+"""The theorems of ALGORITHM.md as plain functions of a generated :class:`~properties.strategies.Case`.
+
+Each raises ``AssertionError`` with the ray, the traversals and both answers when it fails,
+and returns the numbers a campaign reports (for coverage tables). Preconditions are in each
+docstring; a property that needs one checks it and returns without judging (counted as
+``skipped`` in :func:`properties.runner`), never silently weakens its claim.
+
+All traversals run through :mod:`trail.harness`: the same kernels as the public functions,
+with N and k traced so one compile serves all of them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trail import harness
+from trail.harness import RECORD
+
+from .strategies import Case
+
+CULLS = ("none", "distance", "parent")
+
+
+def _run(case: Case, algorithm: str, **kw) -> harness.Result:
+    if "padded" not in kw:
+        if getattr(case, "_padded", None) is None:
+            case._padded = harness.bucket(case.bvh)
+        kw["padded"] = case._padded
+    return harness.trace(case.bvh, case.origins, case.directions, algorithm=algorithm,
+                         width=case.width, tmin=case.tmin, tmax=case.tmax, **kw)
+
+
+def _hit_fields(r):
+    return {"t": r.t, "prim": r.prim, "u": r.u, "v": r.v}
+
+
+def _assert_same(case: Case, a, b, name_a: str, name_b: str):
+    fa, fb = _hit_fields(a), _hit_fields(b)
+    for f in fa:
+        x, y = fa[f], fb[f]
+        same = (x == y) | ((x != x) & (y != y))
+        if not same.all():
+            i = int(np.flatnonzero(~same)[0])
+            raise AssertionError(
+                f"{name_a} and {name_b} disagree on ray {i} ({case.ray_kinds[i]}): "
+                f"{name_a}: t={a.t[i]!r} prim={a.prim[i]} u={a.u[i]!r} v={a.v[i]!r}; "
+                f"{name_b}: t={b.t[i]!r} prim={b.prim[i]} u={b.u[i]!r} v={b.v[i]!r} "
+                f"(field {f})\n{case.describe()}")
+
+
+def closest_hit_bit_identical(case: Case):
+    """Theorem 1. R(k) for every culling variant, F, F+cull and brute force return the same
+    (t, prim, u, v) bit for bit, ties in t going to the smaller primitive id.
+
+    Preconditions: none (any valid BVH, any ray; invalid rays must miss in all of them)."""
+    ref = _run(case, "brute")
+    full = _run(case, "full")
+    _assert_same(case, full, ref, "F", "brute force")
+    _assert_same(case, _run(case, "full", cull="distance"), ref, "F+cull", "brute force")
+    for cull in CULLS:
+        r = _run(case, "restart", k=case.k, cull=cull)
+        _assert_same(case, r, ref, f"R({case.k}, cull={cull})", "brute force")
+        assert not r.stats.exhausted.any(), f"R({case.k}, cull={cull}) hit its iteration cap\n{case.describe()}"
+    return {"hits": int((ref.prim >= 0).sum())}
+
+
+def _leaf_sequences(r: harness.Result):
+    return [tuple(r.leaves[i, : r.n_leaves[i]].tolist()) for i in range(len(r.t))]
+
+
+def no_leaf_twice_and_visit_sets(case: Case):
+    """Theorem 2 (closest-hit queries). For every ray whose visit record did not overflow:
+
+    - R(k) tests no leaf twice, for every culling variant;
+    - leaves(F+cull) ⊆ leaves(R(k)) ⊆ leaves(F) for cull="none", and R(k)'s leaf order is a
+      subsequence of F's;
+    - with cull="distance", leaves(R(k)) ⊇ leaves(F+cull).
+
+    Preconditions: a valid BVH (boxes bound their contents; nesting and tightness are NOT
+    assumed). Which relations hold without nesting is exactly what this property tests."""
+    f = _leaf_sequences(_run(case, "full"))
+    fc = _leaf_sequences(_run(case, "full", cull="distance"))
+    judged = 0
+    for cull in CULLS:
+        r = _run(case, "restart", k=case.k, cull=cull)
+        rs = _leaf_sequences(r)
+        for i, seq in enumerate(rs):
+            if r.n_leaves[i] > RECORD or len(f[i]) >= RECORD:
+                continue
+            judged += 1
+            where = f"ray {i} ({case.ray_kinds[i]}), R({case.k}, cull={cull})"
+            assert len(set(seq)) == len(seq), f"{where} visits a leaf twice: {seq}\n{case.describe()}"
+            assert set(fc[i]) <= set(seq), (f"{where} skips leaves F+cull visits: F+cull {fc[i]}, "
+                                            f"R {seq}\n{case.describe()}")
+            if cull == "none":
+                pos = {leaf: j for j, leaf in enumerate(f[i])}
+                assert set(seq) <= set(f[i]), (f"{where} visits leaves F does not: F {f[i]}, R {seq}"
+                                               f"\n{case.describe()}")
+                idx = [pos[x] for x in seq]
+                assert idx == sorted(idx), (f"{where}: leaf order is not a subsequence of F's: "
+                                            f"F {f[i]}, R {seq}\n{case.describe()}")
+    return {"judged": judged}
+
+
+def fixed_interval_same_visits(case: Case):
+    """Theorem 2 (fixed interval). For all-hits queries (nothing shrinks the interval) R(k)
+    visits exactly F's leaves in F's order and counts the same hits; any-hit queries return
+    the same hit as F.
+
+    Preconditions: none beyond a valid BVH; judged on rays whose record did not overflow."""
+    f = _run(case, "full", query="all")
+    r = _run(case, "restart", k=case.k, query="all")
+    np.testing.assert_array_equal(r.n_hits, f.n_hits, err_msg=f"hit counts\n{case.describe()}")
+    for i in range(len(f.t)):
+        if f.n_leaves[i] <= RECORD:
+            assert r.n_leaves[i] == f.n_leaves[i] and (r.leaves[i] == f.leaves[i]).all(), (
+                f"ray {i} ({case.ray_kinds[i]}): R({case.k}) all-hits visits "
+                f"{r.leaves[i, :r.n_leaves[i]].tolist()}, F visits "
+                f"{f.leaves[i, :f.n_leaves[i]].tolist()}\n{case.describe()}")
+    fa = _run(case, "full", query="any")
+    ra = _run(case, "restart", k=case.k, query="any")
+    _assert_same(case, ra, fa, f"any-hit R({case.k})", "any-hit F")
+    np.testing.assert_array_equal(ra.prim >= 0, f.n_hits > 0, err_msg=f"any-hit occlusion\n{case.describe()}")
+    return {}
+
+
+def enough_stack_means_no_restart(case: Case):
+    """Theorem 2 (no overflow). With k at least F's deepest stack use on a ray, R(k) never
+    restarts on that ray and matches F step for step (same steps, same leaves, same order);
+    with cull="distance" it matches F+cull the same way.
+
+    Precondition: judged per ray, only where k >= F's max stack use on it (for F+cull, k >=
+    F+cull's max stack use)."""
+    judged = 0
+    for cull, ref in (("none", _run(case, "full")), ("distance", _run(case, "full", cull="distance"))):
+        r = _run(case, "restart", k=case.k, cull=cull)
+        ok = ref.stats.max_stack <= case.k
+        judged += int(ok.sum())
+        for i in np.flatnonzero(ok):
+            where = f"ray {i} ({case.ray_kinds[i]}), R({case.k}, cull={cull}), F max stack {ref.stats.max_stack[i]}"
+            assert r.stats.restarts[i] == 0, f"{where}: {r.stats.restarts[i]} restarts\n{case.describe()}"
+            assert r.stats.steps[i] == ref.stats.steps[i], (
+                f"{where}: {r.stats.steps[i]} steps vs {ref.stats.steps[i]}\n{case.describe()}")
+            assert r.n_leaves[i] == ref.n_leaves[i] and (r.leaves[i] == ref.leaves[i]).all(), (
+                f"{where}: leaves {r.leaves[i, :r.n_leaves[i]].tolist()} vs "
+                f"{ref.leaves[i, :ref.n_leaves[i]].tolist()}\n{case.describe()}")
+    return {"judged": judged}
+
+
+def terminates_within_bound(case: Case):
+    """Theorem 4. R(k) ends on every ray (never reaches its iteration cap), with
+    steps(R(k)) <= steps(F) + restarts * depth and restarts <= steps(F) (each restart follows
+    the pop of a finished reference and re-descends at most depth levels), and its
+    per-ray state stays within the design: at most k stack entries, never more than F's.
+
+    Preconditions: none."""
+    f = _run(case, "full")
+    depth = case.bvh.depth
+    for cull in CULLS:
+        r = _run(case, "restart", k=case.k, cull=cull)
+        s = r.stats
+        where = f"R({case.k}, cull={cull})"
+        assert not s.exhausted.any(), f"{where} did not terminate\n{case.describe()}"
+        assert (s.max_stack <= case.k).all(), f"{where} held more than k entries\n{case.describe()}"
+        if cull == "none":
+            assert (s.max_stack <= f.stats.max_stack).all(), f"{where} held more entries than F\n{case.describe()}"
+        bound_r = f.stats.steps
+        bad = s.restarts > bound_r
+        assert not bad.any(), (f"{where}: ray {np.flatnonzero(bad)[0]} restarts {s.restarts[bad][0]} "
+                               f"times, more than F's {bound_r[bad][0]} steps\n{case.describe()}")
+        extra = 0 if cull != "parent" else f.stats.steps  # parent variant re-intersects parents
+        bound = f.stats.steps + s.restarts * depth + extra
+        bad = s.steps > bound
+        assert not bad.any(), (f"{where}: ray {np.flatnonzero(bad)[0]} took {s.steps[bad][0]} steps, "
+                               f"bound {bound[bad][0]}\n{case.describe()}")
+    return {}
+
+
+THEOREMS = {
+    "closest_hit_bit_identical": closest_hit_bit_identical,
+    "no_leaf_twice_and_visit_sets": no_leaf_twice_and_visit_sets,
+    "fixed_interval_same_visits": fixed_interval_same_visits,
+    "enough_stack_means_no_restart": enough_stack_means_no_restart,
+    "terminates_within_bound": terminates_within_bound,
+}

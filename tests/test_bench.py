@@ -1,0 +1,175 @@
+"""Smoke tests of the benchmark (trail.bench) and the overhead table (trail.overhead).
+
+A small piece of an embedded mesh and a few hundred rays keep this fast; the checks are what
+the outputs promise: the documented JSON keys with finite positive rays/s, answers that agree
+with F, and the overhead table's theorem that R(k) with k at least F's deepest stack use never
+restarts and takes exactly F's steps (overhead 0).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from trail import bench, overhead, scene
+
+N_RAYS = 256
+
+
+@pytest.fixture(scope="module")
+def small_mesh():
+    """The first 600 faces of fandisk, with the unused vertices dropped."""
+    v, f = scene.load("fandisk")
+    f = f[:600]
+    used, inverse = np.unique(f, return_inverse=True)
+    return v[used], inverse.reshape(f.shape).astype(np.int32)
+
+
+@pytest.fixture(scope="module")
+def bench_result(small_mesh, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    return bench.run_bench(small_mesh, rays=N_RAYS, width=6, ks=(0, 5), kinds=("camera", "shadow"),
+                           brute_max_tris=10_000, brute_rays=128, repeats=2, stats=False,
+                           accuracy_rays=0, variants=False, out_dir=out, plots=True,
+                           verbose=False)
+
+
+def test_bench_writes_json_with_documented_keys(bench_result):
+    with open(bench_result["files"]["json"]) as fh:
+        data = json.load(fh)
+    for key in bench.RESULT_KEYS:
+        assert key in data, key
+    assert data["schema"] == bench.SCHEMA
+    for key in ("jax_devices", "jax_backend", "cpu_model", "versions", "device_platform"):
+        assert key in data["machine"], key
+    for dist in ("jax", "numpy", "embreex"):
+        assert data["machine"]["versions"][dist], dist
+    assert set(data["kinds"]) == {"camera", "shadow"}
+    camera = data["kinds"]["camera"]["rows"]
+    assert {"R(0)", "R(5)", "F", "F+cull", "embree", "brute"} <= set(camera)
+    assert {"R(0)", "R(5)", "F", "embree"} <= set(data["kinds"]["shadow"]["rows"])
+    for kind, kr in data["kinds"].items():
+        for name, row in kr["rows"].items():
+            for key in bench.ROW_KEYS:
+                assert key in row, (kind, name, key)
+            assert math.isfinite(row["rays_per_s"]) and row["rays_per_s"] > 0, (kind, name, row)
+            assert row["first_call_s"] > 0 and row["best_s"] > 0
+        for ratio in ("R(5)/embree", "R(5)/F", "R(0)/F", "F/embree"):
+            assert ratio in kr["ratios"] and kr["ratios"][ratio] > 0, ratio
+    assert camera["brute"]["rays"] == 128
+    assert camera["R(0)"]["compiled"] is True
+
+
+def test_bench_trail_configurations_agree_with_F(bench_result):
+    for kind, kr in bench_result["kinds"].items():
+        for name, row in kr["rows"].items():
+            if name != "embree":
+                assert row["differs_from_F"] == 0, (kind, name)
+            if kind == "camera" and name not in ("embree",):
+                assert row["t_differs_from_F"] == 0, (kind, name)
+    # the mesh is a piece of a surface: some camera rays hit it, some miss
+    assert 0 < bench_result["kinds"]["camera"]["hit_rate"] < 1
+
+
+def test_bench_table_and_plots(bench_result):
+    table = bench.format_table(bench_result)
+    assert "| R(5) |" in table and "| embree |" in table
+    import pathlib
+
+    png = pathlib.Path(bench_result["files"]["rays_per_s_png"])
+    assert png.stat().st_size > 1000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_error_metrics_count_wrong_prims_and_ulps():
+    canon = np.array([0, 0, 2, 3])  # faces 0 and 1 are duplicates
+    ref_t = np.array([1.0, 2.0, np.inf, 4.0])
+    ref_p = np.array([0, 2, -1, 3])
+    t = np.array([1.0, 2.0, 3.0, np.float32(4.0) + np.spacing(np.float32(4.0))], np.float64)
+    p = np.array([1, 2, 3, 3])  # ray 0: duplicate (not wrong); ray 2: hit where ref missed
+    m = bench.error_metrics(t, p, ref_t, ref_p, canon)
+    assert m["wrong_prim"] == 1 and m["hit_miss_rate"] == 0.25
+    assert m["t_ulps_max"] == pytest.approx(1.0)
+    assert m["t_ulps_p50"] == 0.0
+
+
+def test_plot_speed_vs_error_hook(tmp_path):
+    rows = [("R(5)", 1e5, {"wrong_prim_rate": 0.0, "t_ulps_p99": 2.5}),
+            ("embree", 2e6, {"wrong_prim_rate": 1e-4, "t_ulps_p99": 3.0})]
+    path = tmp_path / "speed.png"
+    bench.plot_speed_vs_error(rows, path)
+    assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_state_bytes():
+    # width 6: 3-bit counters, 10 levels per word; depth 7 -> one trail word
+    assert overhead.state_bytes(6, 7, k=0) == 4
+    assert overhead.state_bytes(6, 7, k=5) == 4 + 5 * 4 + 4
+    assert overhead.state_bytes(6, 7, k=5, cull="distance") == 4 + 5 * 8 + 4
+    assert overhead.state_bytes(6, 7, k=5, cull="parent") == 4 + 5 * 4
+    assert overhead.state_bytes(6, 7) == 7 * 5 * 4
+    assert overhead.state_bytes(6, 7, cull="full") == 7 * 5 * 8
+    # width 2: 1-bit counters, 32 levels per word
+    assert overhead.state_bytes(2, 33, k=0) == 8
+    assert overhead.state_bytes(2, 33) == 33 * 4
+
+
+@pytest.fixture(scope="module")
+def overhead_result(small_mesh):
+    """F, R(0) and R(k_F), k_F = F's deepest stack use over all rays (F+cull skipped: time)."""
+    import trail
+
+    v, f = small_mesh
+    bvh = trail.build(v, f, width=6)
+    rs = bench.make_rays(v, f, "camera", N_RAYS, seed=0)
+    hit = trail.closest_hit_full_stack(bvh, rs.origins.astype(np.float32),
+                                       rs.directions.astype(np.float32), stats=True)
+    k_f = int(np.asarray(hit.stats.max_stack).max())
+    res = overhead.run_overhead([("piece", (v, f))], widths=(6,), ks=sorted({0, k_f}),
+                                kinds=("camera",), rays=N_RAYS, fcull=False, out_dir=None,
+                                verbose=False, workers=2)
+    return res, k_f
+
+
+def test_overhead_is_zero_when_the_short_stack_holds_F_stack(overhead_result):
+    res, k_f = overhead_result
+    kr = res["results"]["piece"]["6"]["kinds"]["camera"]
+    rows = {r["name"]: r for r in kr["rows"]}
+    assert kr["F_max_stack"] == k_f and k_f > 0
+    full = rows[f"R({k_f})"]
+    assert full["overhead_steps"] == 0.0
+    assert full["restarts"]["max"] == 0
+    assert full["steps"] == rows["F"]["steps"]
+    assert full["prim_tests"] == rows["F"]["prim_tests"]
+    assert full["fits_rays"] == N_RAYS and full["fits_mismatch"] == 0
+    # and the stackless R(0) restarts on some rays (else the check above proves nothing)
+    assert rows["R(0)"]["restarts"]["max"] > 0
+    assert rows["R(0)"]["fits_mismatch"] == 0
+    assert rows["F"]["overhead_steps"] == 0.0
+
+
+def test_overhead_markdown(overhead_result):
+    res, k_f = overhead_result
+    md = overhead.markdown(res)
+    assert "published, binary (B&A-M 2013, time)" in md and "+82.0%" in md
+    assert "| piece | 6 |" in md
+
+
+def test_padding_keeps_every_count(small_mesh):
+    import trail
+
+    v, f = small_mesh
+    bvh = trail.build(v, f, width=6)
+    padded = overhead.pad_bvh(bvh, nodes=bvh.num_nodes + 7, triangles=bvh.num_triangles + 5,
+                              depth=bvh.depth + 11)
+    assert padded.trail_words == bvh.trail_words + 1
+    rs = bench.make_rays(v, f, "camera", N_RAYS, seed=0)
+    o, d = rs.origins.astype(np.float32), rs.directions.astype(np.float32)
+    a = trail.closest_hit(bvh, o, d, stack_size=0, stats=True)
+    b = trail.closest_hit(padded, o, d, stack_size=0, stats=True)
+    np.testing.assert_array_equal(a.t, b.t)
+    np.testing.assert_array_equal(a.prim, b.prim)
+    for x, y in zip(a.stats, b.stats):
+        np.testing.assert_array_equal(x, y)

@@ -1,0 +1,309 @@
+"""R(k) against F against brute force on real meshes, bit for bit, and the public contract.
+
+Each (width, k) pair is one compiled traversal; rays are padded to one shape so the compiles
+are shared across meshes.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import trail
+from trail import rays, scene
+
+WIDTHS = (2, 4, 6, 8, 16)
+KS = (0, 1, 2, 5, 32)
+N_RAYS = 1024
+MESHES = ("bunny", "box")
+
+
+@functools.lru_cache(maxsize=None)
+def mesh(name):
+    return scene.load(scene.scene_path(name))
+
+
+@functools.lru_cache(maxsize=None)
+def bvh_of(name, width):
+    v, f = mesh(name)
+    return trail.build(v, f, width=width)
+
+
+@functools.lru_cache(maxsize=None)
+def ray_set(name):
+    v, f = mesh(name)
+    n = N_RAYS // 4
+    o1, d1 = rays.camera_rays(v, n, seed=1)
+    o2, d2 = rays.random_rays(v, n, seed=2)
+    # aimed: random origins towards random points on random triangles
+    rng = np.random.default_rng(3)
+    o3, _ = rays.random_rays(v, 2 * n, seed=4)
+    w = rng.dirichlet(np.ones(3), 2 * n)
+    target = np.einsum("nk,nkc->nc", w, v[f[rng.integers(0, len(f), 2 * n)]])
+    d3 = target - o3
+    return np.concatenate([o1, o2, o3]), np.concatenate([d1, d2, d3 / np.linalg.norm(d3, axis=1, keepdims=True)])
+
+
+def assert_same_hit(a, b, what):
+    for field in ("t", "prim", "u", "v"):
+        x, y = np.asarray(getattr(a, field)), np.asarray(getattr(b, field))
+        assert x.dtype == y.dtype and x.shape == y.shape, f"{what}: {field} {x.dtype}{x.shape} vs {y.dtype}{y.shape}"
+        bad = np.flatnonzero(~((x == y) | (np.isnan(x) & np.isnan(y)) if x.dtype.kind == "f" else x == y))
+        assert bad.size == 0, (f"{what}: {field} differs on {bad.size} rays, first ray {bad[0]}: "
+                               f"{x[bad[0]]!r} vs {y[bad[0]]!r}")
+
+
+@functools.lru_cache(maxsize=None)
+def reference(name, width):
+    o, d = ray_set(name)
+    return trail.closest_hit_full_stack(bvh_of(name, width), o, d, stats=True)
+
+
+@pytest.mark.parametrize("name", MESHES)
+@pytest.mark.parametrize("width", WIDTHS)
+def test_full_stack_equals_brute_force(name, width):
+    o, d = ray_set(name)
+    bvh = bvh_of(name, width)
+    ref = reference(name, width)
+    assert (np.asarray(ref.prim) >= 0).mean() > 0.5, "the ray set should hit the mesh often"
+    assert_same_hit(ref, trail.closest_hit_brute_force(bvh, o, d), f"F vs brute force, {name} N={width}")
+    assert_same_hit(ref, trail.closest_hit_full_stack(bvh, o, d, cull=True), f"F vs F+cull, {name} N={width}")
+
+
+@pytest.mark.parametrize("name", MESHES)
+@pytest.mark.parametrize("width", WIDTHS)
+@pytest.mark.parametrize("k", KS)
+def test_restart_trail_equals_full_stack(name, width, k):
+    o, d = ray_set(name)
+    bvh = bvh_of(name, width)
+    ref = reference(name, width)
+    hit = trail.closest_hit(bvh, o, d, stack_size=k, stats=True)
+    assert_same_hit(hit, ref, f"R({k}) vs F, {name} N={width}")
+    s = hit.stats
+    assert not bool(np.asarray(s.exhausted).any())
+    assert int(np.asarray(s.max_stack).max()) <= k
+    if k >= int(np.asarray(ref.stats.max_stack).max()):
+        # the short stack never overflows: no restarts and F's steps exactly
+        assert int(np.asarray(s.restarts).max()) == 0
+        np.testing.assert_array_equal(np.asarray(s.steps), np.asarray(ref.stats.steps))
+    if k == 0:
+        assert int(np.asarray(s.restarts).sum()) > 0, "a stackless traversal must restart on this mesh"
+
+
+@pytest.mark.parametrize("cull", ["distance", "parent"])
+@pytest.mark.parametrize("width", (2, 6, 16))
+@pytest.mark.parametrize("k", (1, 2, 5))
+def test_stack_culling_variants_equal_full_stack(cull, width, k):
+    o, d = ray_set("bunny")
+    hit = trail.closest_hit(bvh_of("bunny", width), o, d, stack_size=k, cull=cull)
+    assert_same_hit(hit, reference("bunny", width), f"R({k}, cull={cull}) vs F, N={width}")
+
+
+@pytest.mark.parametrize("width", (2, 6, 16))
+@pytest.mark.parametrize("k", (0, 2, 5))
+def test_fixed_interval_queries_visit_the_same_leaves_in_order(width, k):
+    """any_hit and all_hits never shrink the interval: R(k) visits exactly F's leaves in F's order."""
+    o, d = ray_set("bunny")
+    bvh = bvh_of("bunny", width)
+    a = trail.all_hits(bvh, o, d, stack_size=k, record=64)
+    b = trail.all_hits(bvh, o, d, stack_size=None, record=64)
+    assert int(np.asarray(b.record.n).max()) <= 64, "record capacity too small for this check"
+    np.testing.assert_array_equal(np.asarray(a.n_hits), np.asarray(b.n_hits))
+    np.testing.assert_array_equal(np.asarray(a.record.n), np.asarray(b.record.n))
+    np.testing.assert_array_equal(np.asarray(a.record.leaves), np.asarray(b.record.leaves))
+    x = trail.any_hit(bvh, o, d, stack_size=k)
+    y = trail.any_hit(bvh, o, d, stack_size=None)
+    assert_same_hit(x, y, f"any_hit R({k}) vs F")
+    np.testing.assert_array_equal(np.asarray(x.prim) >= 0, np.asarray(a.n_hits) > 0)
+
+
+@pytest.mark.parametrize("width", (2, 4, 8))
+@pytest.mark.parametrize("k", (0, 1, 3))
+def test_no_leaf_twice_and_subset_of_full_stack(width, k):
+    o, d = ray_set("bunny")
+    bvh = bvh_of("bunny", width)
+    cap = 96
+    r = trail.closest_hit(bvh, o, d, stack_size=k, record=cap)
+    f = trail.closest_hit_full_stack(bvh, o, d, record=cap)
+    rl, rn = np.asarray(r.record.leaves), np.asarray(r.record.n)
+    fl, fn = np.asarray(f.record.leaves), np.asarray(f.record.n)
+    assert rn.max() <= cap and fn.max() <= cap
+    for i in range(len(o)):
+        seq, ref = rl[i, : rn[i]], fl[i, : fn[i]]
+        assert len(set(seq.tolist())) == len(seq), f"ray {i}: R({k}) visits a leaf twice: {seq}"
+        pos = {leaf: j for j, leaf in enumerate(ref.tolist())}
+        assert all(x in pos for x in seq), f"ray {i}: R({k}) visits a leaf F does not"
+        idx = [pos[x] for x in seq]
+        assert idx == sorted(idx), f"ray {i}: R({k})'s leaf order is not a subsequence of F's"
+
+
+def test_embree_agrees_on_camera_rays():
+    from trail.oracle import Embree
+
+    v, f = mesh("bunny")
+    o, d = rays.camera_rays(v, 4096, seed=3)
+    hit = trail.closest_hit(bvh_of("bunny", 6), o, d, stack_size=5)
+    ref = Embree(v, f).closest_hit(o, d)
+    p, q = np.asarray(hit.prim), np.asarray(ref.prim)
+    np.testing.assert_array_equal(p >= 0, q >= 0)
+    assert (p == q).mean() >= 0.999
+    both = (p == q) & (p >= 0)
+    np.testing.assert_allclose(np.asarray(hit.t)[both], np.asarray(ref.t)[both], rtol=1e-5)
+
+
+# ---- the public contract: shapes, dtypes, jit, vmap, errors --------------------------------
+
+
+def test_output_shapes_and_dtypes_on_every_path():
+    bvh = bvh_of("bunny", 4)
+    o, d = ray_set("bunny")
+    o = o[:12].reshape(3, 4, 3)
+    d = d[:12].reshape(3, 4, 3)
+    for hit in (trail.closest_hit(bvh, o, d, stack_size=0), trail.closest_hit_full_stack(bvh, o, d),
+                trail.closest_hit_brute_force(bvh, o, d), trail.any_hit(bvh, o, d),
+                trail.all_hits(bvh, o, d)):
+        assert hit.t.shape == hit.prim.shape == hit.u.shape == hit.v.shape == (3, 4)
+        assert hit.t.dtype == jnp.float32 and hit.u.dtype == jnp.float32 and hit.prim.dtype == jnp.int32
+        miss = np.asarray(hit.prim) < 0
+        assert np.all(np.isinf(np.asarray(hit.t)[miss])) and np.all(np.asarray(hit.u)[miss] == 0)
+        assert np.all(np.isfinite(np.asarray(hit.t)[~miss]))
+    one = trail.closest_hit(bvh, o[0, 0], d[0, 0])
+    assert one.t.shape == () and one.prim.shape == ()
+
+
+def test_jit_vmap_and_user_code():
+    bvh = bvh_of("bunny", 6)
+    o, d = ray_set("bunny")
+    eager = trail.closest_hit(bvh, o, d, stack_size=0)
+    jitted = jax.jit(lambda o, d: trail.closest_hit(bvh, o, d, stack_size=0).t)(o, d)
+    np.testing.assert_array_equal(np.asarray(jitted), np.asarray(eager.t))
+    batched = jax.vmap(lambda o, d: trail.closest_hit(bvh, o, d, stack_size=0).prim)(
+        o.reshape(8, -1, 3), d.reshape(8, -1, 3))
+    np.testing.assert_array_equal(np.asarray(batched).reshape(-1), np.asarray(eager.prim))
+    # the BVH is a pytree argument: a jitted function of (bvh, rays)
+    f = jax.jit(lambda b, o, d: trail.closest_hit(b, o, d, stack_size=2).prim)
+    np.testing.assert_array_equal(np.asarray(f(bvh, o, d)), np.asarray(eager.prim))
+
+
+def test_no_recompile_for_same_shapes():
+    from trail.api import _trace
+
+    bvh = bvh_of("bunny", 6)
+    o, d = ray_set("bunny")
+    trail.closest_hit(bvh, o, d, stack_size=3)
+    before = _trace._cache_size()
+    trail.closest_hit(bvh, o + 1e-3, d, stack_size=3)
+    trail.closest_hit(bvh, np.asarray(o, np.float32), d, stack_size=3)
+    assert _trace._cache_size() == before
+
+
+def test_float64_under_x64():
+    v, f = mesh("bunny")
+    o, d = ray_set("bunny")
+    with jax.enable_x64(True):
+        bvh = trail.build(v, f, width=4, dtype=np.float64)
+        a = trail.closest_hit(bvh, o, d, stack_size=1)
+        b = trail.closest_hit_full_stack(bvh, o, d)
+        c = trail.closest_hit_brute_force(bvh, o, d)
+        assert a.t.dtype == jnp.float64
+        assert_same_hit(a, b, "float64 R(1) vs F")
+        assert_same_hit(a, c, "float64 R(1) vs brute force")
+        agree = (np.asarray(a.prim) == np.asarray(reference("bunny", 4).prim)).mean()
+    assert agree > 0.99
+
+
+def test_tmin_tmax_per_ray():
+    bvh = bvh_of("bunny", 6)
+    o, d = ray_set("bunny")
+    ref = reference("bunny", 6)
+    t = np.asarray(ref.t)
+    hit = np.isfinite(t)
+    # an interval that ends just before the closest hit finds nothing closer
+    cut = trail.closest_hit(bvh, o, d, tmax=np.where(hit, t * 0.999, np.inf).astype(np.float32))
+    # (no hit can be closer than the closest one)
+    np.testing.assert_array_equal(np.asarray(cut.prim)[hit & (t > 0)], -1)
+    # an interval starting past the closest hit finds a farther one or none
+    beyond = trail.closest_hit(bvh, o, d, tmin=np.where(hit, t * 1.001, 0).astype(np.float32))
+    tb = np.asarray(beyond.t)
+    assert np.all(tb[hit] > t[hit])
+    bf = trail.closest_hit_brute_force(bvh, o, d, tmin=np.where(hit, t * 1.001, 0).astype(np.float32))
+    assert_same_hit(beyond, bf, "R(5) vs brute force with per-ray tmin")
+
+
+def test_nan_inf_rays_miss_without_hanging():
+    bvh = bvh_of("bunny", 6)
+    o, d = ray_set("bunny")
+    o, d = o[:8].copy(), d[:8].copy()
+    o[0, 0] = np.nan
+    d[1, 1] = np.nan
+    o[2, 2] = np.inf
+    d[3, 0] = -np.inf
+    d[4] = 0.0
+    tmin = np.zeros(8, np.float32)
+    tmin[5] = np.nan
+    tmax = np.full(8, np.inf, np.float32)
+    tmax[6], tmin[6] = 1.0, 2.0  # empty interval
+    tmax[7] = np.nan
+    for k in (0, 5):
+        h = trail.closest_hit(bvh, o, d, stack_size=k, tmin=tmin, tmax=tmax, stats=True)
+        np.testing.assert_array_equal(np.asarray(h.prim), -1)
+        assert np.all(np.isinf(np.asarray(h.t)))
+        assert int(np.asarray(h.stats.steps).max()) == 0, "an invalid ray costs no traversal step"
+
+
+def test_degenerate_triangles_are_never_hit():
+    tri = np.array([[[0, 0, 0], [0, 0, 0], [1, 1, 0]],  # two equal vertices
+                    [[0, 0, 0], [1, 0, 0], [2, 0, 0]],  # collinear, along the ray's view
+                    [[-1, -1, 1], [1, -1, 1], [0, 1, 1]]], np.float32)  # a real one behind them
+    bvh = trail.from_topology([(0, 1), (2,)], tri)
+    o = np.array([[0.5, 0.5, -1], [1.0, 0.0, -1], [0.0, 0.0, -1]], np.float32)
+    d = np.array([[0, 0, 1]] * 3, np.float32)
+    for h in (trail.closest_hit(bvh, o, d, stack_size=0), trail.closest_hit_brute_force(bvh, o, d)):
+        assert set(np.asarray(h.prim).tolist()) <= {2, -1}
+        assert int(np.asarray(h.prim)[2]) == 2
+
+
+BAD_CALLS = [
+    ("origins-not-3", lambda b, o, d: trail.closest_hit(b, o[:, :2], d), "origins must have shape"),
+    ("shape-mismatch", lambda b, o, d: trail.closest_hit(b, o[:3], d[:4]), "differs from directions"),
+    ("int-origins", lambda b, o, d: trail.closest_hit(b, o.astype(np.int32), d), "floating point"),
+    ("stack-33", lambda b, o, d: trail.closest_hit(b, o, d, stack_size=33), "stack_size=33"),
+    ("stack-neg", lambda b, o, d: trail.closest_hit(b, o, d, stack_size=-1), "stack_size=-1"),
+    ("stack-float", lambda b, o, d: trail.closest_hit(b, o, d, stack_size=2.5), "stack_size=2.5"),
+    ("stack-bool", lambda b, o, d: trail.closest_hit(b, o, d, stack_size=True), "stack_size=True"),
+    ("cull", lambda b, o, d: trail.closest_hit(b, o, d, cull="sometimes"), "cull='sometimes'"),
+    ("full-cull", lambda b, o, d: trail.closest_hit_full_stack(b, o, d, cull="distance"), "cull='distance'"),
+    ("intersector", lambda b, o, d: trail.closest_hit(b, o, d, intersector="fast"), "intersector='fast'"),
+    ("tmax-shape", lambda b, o, d: trail.closest_hit(b, o, d, tmax=np.ones(3)), "tmax must be"),
+    ("record", lambda b, o, d: trail.closest_hit(b, o, d, record=-2), "record=-2"),
+    ("not-a-bvh", lambda b, o, d: trail.closest_hit(np.zeros(3), o, d), "must be a trail.BVH"),
+]
+
+
+@pytest.mark.parametrize("call,message", [c[1:] for c in BAD_CALLS], ids=[c[0] for c in BAD_CALLS])
+def test_bad_arguments_raise_clear_errors(call, message):
+    o, d = ray_set("bunny")
+    with pytest.raises((ValueError, TypeError), match=message.replace("(", r"\(").replace("[", r"\[")):
+        call(bvh_of("bunny", 4), o[:16], d[:16])
+
+
+@pytest.mark.parametrize("width", (1, 17))
+def test_bad_width_refused_at_build(width):
+    v, f = mesh("box")
+    with pytest.raises(ValueError, match=f"width={width}"):
+        trail.build(v, f, width=width)
+
+
+def test_tree_too_deep_for_the_trail_is_refused():
+    width = 16
+    limit = trail.max_depth(width)
+    tree = (0,)
+    for _ in range(limit + 1):
+        tree = [tree] + [None] * (width - 1)
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], np.float32)
+    with pytest.raises(ValueError, match=rf"depth {limit + 1}.*{limit}"):
+        trail.from_topology(tree, tri)

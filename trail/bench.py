@@ -1,0 +1,912 @@
+"""Throughput and accuracy benchmark: R(k), F, F+cull, Embree and brute force on the same rays.
+
+>>> result = trail.bench.run_bench("bunny", rays=2**16, ks=(0, 5))   # dict, also written as JSON
+$ python -m trail.bench bunny --rays 65536 --ks 0,5                  # the same from a shell
+
+One run builds one ``width``-wide BVH over one mesh and, for each ray kind, makes one ray set
+(``camera``: jittered primaries; ``diffuse``: cosine-weighted secondaries leaving the surface;
+``shadow``: surface points toward the default point light, tmax at the light) and times every
+configuration on exactly those rays:
+
+====================  =====================================================================
+``R(k)``              :func:`trail.closest_hit` with ``stack_size=k`` (shadow: :func:`trail.any_hit`)
+``R(K)+distance``     distance-culled short stack, K = 5 if 5 is in ``ks`` else max(ks) (closest only)
+``R(K)+parent``       parent-culling variant (closest only)
+``R(K)+MT``           R(K) with the Moller-Trumbore triangle test (an accuracy option; closest only)
+``F``                 :func:`trail.closest_hit_full_stack` (shadow: ``any_hit(stack_size=None)``)
+``F+cull``            F with distance culling of stack entries (closest only)
+``embree``            Embree 4 through embreex (:class:`trail.oracle.Embree`), one thread
+``brute``             :func:`trail.closest_hit_brute_force`, only for meshes of at most
+                      ``brute_max_tris`` triangles and on the first ``brute_rays`` rays
+====================  =====================================================================
+
+Timing. Rays are converted to float32 device arrays once, outside the timed region. Every
+traversal is jit-compiled: the first call (compile + one run) is timed on its own and reported
+as ``first_call_s`` (``compiled`` says whether it really compiled, from the jit cache size;
+``compile_s`` = first call - best run), then ``repeats`` calls are timed with
+``jax.block_until_ready`` and the best one gives ``rays_per_s``. ``cpu_per_wall`` is process
+CPU time over wall time during the timed calls (about 1: one core busy). Embree is timed the
+same way (its first call also commits the scene); the threads that gained CPU time during its
+timed calls are counted from /proc/self/task, which is how "single-threaded" is verified (embreex
+traces rays one by one with rtcIntersect1/rtcOccluded1 on the calling thread).
+
+With ``stats`` each trail configuration is also run once with ``stats=True`` (untimed, a second
+compile) to report mean/p99 steps, restarts, primitive tests and the loop iterations. The rays
+of one call advance in lockstep (a vmapped ``while_loop`` runs until its slowest ray is done),
+so ``lockstep_efficiency`` = mean iterations / max iterations is the fraction of the batched
+work that is useful.
+
+Accuracy (``accuracy_rays`` > 0, closest-hit and shadow kinds). The reference is F with the
+watertight test in float64, run by the same code under ``JAX_ENABLE_X64=1`` in a subprocess on
+the same rays and the same triangles (vertices rounded to float32 first, as the float32 BVH
+stores them, so only the arithmetic differs). Also run there: R(K) float64 watertight, R(K)
+float64 Moller-Trumbore, and R(K) float32 watertight under x64 (whose zero edge functions are
+recomputed in float64). Error metrics per configuration against the reference: the rate of
+wrong primitives (duplicate triangles mapped to one id; a hit/miss disagreement counts), the
+hit/miss disagreement rate, and the t error in float32 ulps of the reference t over rays where
+both hit (mean, median, p99, max). Shadow rays: the occlusion disagreement rate.
+:func:`plot_speed_vs_error` turns rows of (name, rays/s, metrics) into the speed-against-error
+plot.
+
+Outputs under ``out_dir``: ``bench-<mesh>-w<width>.json`` (every number, plus machine, device
+and version information), ``...-rays_per_s.png`` and ``...-speed_vs_error.png``; the table is
+printed. Ratios (``R(5)/embree``, ``R(5)/F``, ...) are computed pair by pair within the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import importlib.metadata
+import json
+import os
+import pathlib
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+KINDS = ("camera", "diffuse", "shadow")
+CLOSEST_KINDS = ("camera", "diffuse")
+DEFAULT_KS = (0, 1, 2, 5, 8)
+DEFAULT_RAYS = 2 ** 20
+DEFAULT_BRUTE_MAX_TRIS = 10_000
+DEFAULT_BRUTE_RAYS = 2 ** 13
+BRUTE_BATCH = 2 ** 11
+DEFAULT_ACCURACY_RAYS = 2 ** 16
+DEFAULT_OUT_DIR = "out/bench"
+SCHEMA = "trail.bench/1"
+
+# keys every JSON result has (the smoke test checks them)
+RESULT_KEYS = ("schema", "mesh", "bvh", "embree", "params", "machine", "kinds", "accuracy",
+               "elapsed_s", "files")
+ROW_KEYS = ("rays", "rays_per_s", "best_s", "times_s", "first_call_s", "compile_s", "compiled",
+            "cpu_per_wall")
+
+
+# ----------------------------------------------------------------------------- machine
+
+def _read(path):
+    try:
+        return pathlib.Path(path).read_text()
+    except OSError:
+        return ""
+
+
+def _version(dist):
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def cpu_model() -> Optional[str]:
+    for line in _read("/proc/cpuinfo").splitlines():
+        if line.lower().startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or None
+
+
+def machine_info() -> dict:
+    """Machine, device and version information recorded with every result."""
+    import jax
+
+    devices = jax.devices()
+    mem = None
+    for line in _read("/proc/meminfo").splitlines():
+        if line.startswith("MemTotal:"):
+            mem = int(line.split()[1]) * 1024
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        affinity = None
+    return {
+        "hostname": platform.node(),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": affinity,
+        "memory_bytes": mem,
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "jax_backend": jax.default_backend(),
+        "jax_devices": [str(d) for d in devices],
+        "device_kind": [getattr(d, "device_kind", None) for d in devices],
+        "device_platform": [d.platform for d in devices],
+        "jax_enable_x64": bool(jax.config.jax_enable_x64),
+        "versions": {name: _version(name) for name in
+                     ("jax", "jaxlib", "jax-cuda12-plugin", "numpy", "embreex", "trimesh",
+                      "matplotlib")},
+        "env": {k: os.environ.get(k) for k in ("XLA_FLAGS", "JAX_PLATFORMS", "JAX_ENABLE_X64",
+                                               "OMP_NUM_THREADS", "CUDA_VISIBLE_DEVICES")},
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+# ----------------------------------------------------------------------------- rays
+
+@dataclasses.dataclass
+class RaySet:
+    """One ray kind: float64 numpy arrays as generated (tmax None: +inf)."""
+
+    kind: str
+    origins: np.ndarray
+    directions: np.ndarray
+    tmax: Optional[np.ndarray]
+
+    @property
+    def query(self) -> str:
+        return "any" if self.kind == "shadow" else "closest"
+
+    def __len__(self):
+        return len(self.origins)
+
+    def head(self, n: int) -> "RaySet":
+        return RaySet(self.kind, self.origins[:n], self.directions[:n],
+                      None if self.tmax is None else self.tmax[:n])
+
+
+def make_rays(vertices, faces, kind: str, n: int, *, seed: int = 0) -> RaySet:
+    """``n`` rays of ``kind`` (one of :data:`KINDS`) for the mesh, deterministic given ``seed``."""
+    from . import rays
+
+    if kind == "camera":
+        o, d = rays.camera_rays(vertices, n, seed=seed)
+        return RaySet(kind, o, d, None)
+    if kind == "diffuse":
+        o, d = rays.surface_rays(vertices, faces, n, seed=seed)
+        return RaySet(kind, o, d, None)
+    if kind == "shadow":
+        o, d, tmax = rays.shadow_rays(vertices, faces, n, seed=seed)
+        return RaySet(kind, o, d, tmax)
+    raise ValueError(f"kind={kind!r} is not one of {KINDS}")
+
+
+def canonical_prims(faces) -> np.ndarray:
+    """[F] id per face such that duplicate triangles (same three vertices) share one id; -1
+    maps to -1 (use ``canon[prim]`` after ``np.where(prim < 0, ...)``, see :func:`canon_of`)."""
+    f = np.sort(np.asarray(faces), axis=1)
+    _, first, inverse = np.unique(f, axis=0, return_index=True, return_inverse=True)
+    return first[inverse.reshape(-1)].astype(np.int64)
+
+
+def canon_of(prim, canon):
+    prim = np.asarray(prim)
+    return np.where(prim >= 0, canon[np.clip(prim, 0, len(canon) - 1)], -1)
+
+
+# ----------------------------------------------------------------------------- timing
+
+def _cpu_s():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _thread_ticks() -> dict:
+    """CPU clock ticks (user + system) per thread of this process, from /proc/self/task."""
+    out = {}
+    base = pathlib.Path("/proc/self/task")
+    if not base.is_dir():
+        return out
+    for task in base.iterdir():
+        stat = _read(task / "stat")
+        if stat:
+            fields = stat.rsplit(")", 1)[-1].split()
+            out[task.name] = int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15)
+    return out
+
+
+def time_calls(fn: Callable, *, repeats: int = 3, n_rays: int, block=None,
+               cache_size: Optional[Callable[[], int]] = None, threads: bool = False) -> tuple:
+    """Time ``fn()``: the first call alone, then ``repeats`` calls; best of them gives rays/s.
+
+    ``block(result)`` waits for the result (``jax.block_until_ready`` for trail). Returns
+    (row dict, result of the last call)."""
+    block = block or (lambda r: r)
+    before = cache_size() if cache_size else None
+    t0 = time.perf_counter()
+    out = block(fn())
+    first = time.perf_counter() - t0
+    compiled = (cache_size() > before) if cache_size else None
+    times = []
+    cpu0 = _cpu_s()
+    ticks0 = _thread_ticks() if threads else {}
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        out = block(fn())
+        times.append(time.perf_counter() - t0)
+    cpu = _cpu_s() - cpu0
+    best = min(times)
+    row = {
+        "rays": int(n_rays),
+        "rays_per_s": n_rays / best if best > 0 else float("inf"),
+        "best_s": best,
+        "times_s": times,
+        "first_call_s": first,
+        "compile_s": max(0.0, first - best) if compiled is not False else 0.0,
+        "compiled": compiled,
+        "cpu_per_wall": cpu / sum(times) if sum(times) > 0 else None,
+    }
+    if threads:
+        ticks1 = _thread_ticks()
+        hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        gained = {tid: ticks1[tid] - ticks0.get(tid, 0) for tid in ticks1}
+        busy = {tid: g for tid, g in gained.items() if g > 0}
+        main = str(_gettid())
+        row["threads"] = {
+            "busy_threads": sum(1 for g in busy.values() if g >= 2),
+            "main_thread_cpu_s": gained.get(main, 0) / hz,
+            "other_threads_cpu_s": sum(g for t, g in busy.items() if t != main) / hz,
+            "total_threads": len(ticks1),
+        }
+    return row, out
+
+
+def _gettid():
+    try:
+        return os.gettid()
+    except AttributeError:  # pragma: no cover
+        return os.getpid()
+
+
+# ----------------------------------------------------------------------------- configurations
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One timed configuration. ``kind``: "trail", "embree" or "brute"; for trail ones,
+    ``algorithm`` "R" or "F", ``k``, ``cull`` and ``intersector``."""
+
+    name: str
+    kind: str
+    algorithm: str = ""
+    k: Optional[int] = None
+    cull: str = "none"
+    intersector: str = "watertight"
+
+
+def configurations(ks: Sequence[int], query: str, *, brute: bool, variants: bool = True) -> list:
+    """The configurations run for one ray kind (see the module docstring); ``variants``: also
+    R(K)+distance, R(K)+parent and R(K)+MT."""
+    ks = list(ks)
+    big = 5 if 5 in ks else max(ks)
+    out = [Config(f"R({k})", "trail", "R", k) for k in ks]
+    if query == "closest" and variants:
+        out += [Config(f"R({big})+distance", "trail", "R", big, "distance"),
+                Config(f"R({big})+parent", "trail", "R", big, "parent"),
+                Config(f"R({big})+MT", "trail", "R", big, "none", "moller-trumbore")]
+    out.append(Config("F", "trail", "F"))
+    if query == "closest":
+        out.append(Config("F+cull", "trail", "F", cull="full"))
+    out.append(Config("embree", "embree"))
+    if brute and query == "closest":
+        out.append(Config("brute", "brute"))
+    return out
+
+
+def trail_call(cfg: Config, bvh, o, d, tmax, query: str, *, stats: bool = False):
+    """The trail API call for ``cfg`` on prepared rays (returns a :class:`trail.Hit`)."""
+    from . import api
+
+    if query == "any":
+        k = None if cfg.algorithm == "F" else cfg.k
+        return api.any_hit(bvh, o, d, stack_size=k, tmax=tmax, intersector=cfg.intersector,
+                           stats=stats)
+    if cfg.algorithm == "F":
+        return api.closest_hit_full_stack(bvh, o, d, cull=cfg.cull == "full", tmax=tmax,
+                                          intersector=cfg.intersector, stats=stats)
+    return api.closest_hit(bvh, o, d, stack_size=cfg.k, cull=cfg.cull, tmax=tmax,
+                           intersector=cfg.intersector, stats=stats)
+
+
+def summarize_stats(stats) -> dict:
+    """Mean / p99 / max of the per-ray counters of a ``stats=True`` call."""
+    out = {}
+    for field in ("steps", "leaves", "prim_tests", "restarts", "max_stack", "iterations"):
+        x = np.asarray(getattr(stats, field), np.float64).reshape(-1)
+        out[field] = {"mean": float(x.mean()), "p99": float(np.percentile(x, 99)),
+                      "max": float(x.max())}
+    it = out["iterations"]
+    out["lockstep_efficiency"] = it["mean"] / it["max"] if it["max"] > 0 else 1.0
+    out["exhausted"] = int(np.asarray(stats.exhausted).sum())
+    return out
+
+
+# ----------------------------------------------------------------------------- accuracy
+
+def error_metrics(t, prim, ref_t, ref_prim, canon) -> dict:
+    """Errors of (t, prim) against the reference (ref_t, ref_prim), per ray arrays (prim -1 and
+    t inf on a miss). Primitives are compared through ``canon`` (duplicate triangles share an
+    id); t errors are in float32 ulps of the reference t, over rays where both hit."""
+    t = np.asarray(t, np.float64)
+    ref_t = np.asarray(ref_t, np.float64)
+    p, rp = canon_of(prim, canon), canon_of(ref_prim, canon)
+    n = max(1, len(p))
+    hit, ref_hit = p >= 0, rp >= 0
+    both = hit & ref_hit
+    ulp = np.spacing(np.abs(ref_t[both]).astype(np.float32)).astype(np.float64)
+    err = np.abs(t[both] - ref_t[both]) / np.where(ulp > 0, ulp, np.finfo(np.float32).tiny)
+    stat = (lambda f: float(f(err)) if err.size else 0.0)
+    return {
+        "rays": int(len(p)),
+        "wrong_prim_rate": float(np.sum(p != rp)) / n,
+        "wrong_prim": int(np.sum(p != rp)),
+        "hit_miss_rate": float(np.sum(hit != ref_hit)) / n,
+        "t_ulps_mean": stat(np.mean),
+        "t_ulps_p50": stat(np.median),
+        "t_ulps_p99": stat(lambda e: np.percentile(e, 99)),
+        "t_ulps_max": stat(np.max),
+        "t_exact_rate": float(np.mean(err == 0)) if err.size else 1.0,
+    }
+
+
+def occlusion_metrics(occluded, ref_occluded) -> dict:
+    a, b = np.asarray(occluded, bool), np.asarray(ref_occluded, bool)
+    n = max(1, len(a))
+    return {"rays": int(len(a)), "wrong_prim_rate": float(np.sum(a != b)) / n,
+            "hit_miss_rate": float(np.sum(a != b)) / n, "wrong_occlusion": int(np.sum(a != b))}
+
+
+_X64_SCRIPT = "import sys, trail.bench as b; b._x64_worker(sys.argv[1], sys.argv[2])"
+
+
+def float64_reference(vertices, faces, raysets, *, width: int, k: int, repeats: int = 3,
+                      timeout: float = 3600.0) -> dict:
+    """Run the float64 reference and the x64 accuracy options in a subprocess
+    (``python -c`` with ``JAX_ENABLE_X64=1``) on ``raysets`` (list of :class:`RaySet`).
+
+    Triangles and rays are rounded to float32 first, so that the reference sees the float32
+    pipeline's inputs exactly. Returns {kind: {name: {"t", "prim", "timing"}}}."""
+    v32 = np.asarray(vertices, np.float32).astype(np.float64)
+    with tempfile.TemporaryDirectory(prefix="trail-x64-") as tmp:
+        src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
+        arrays = {"vertices": v32, "faces": np.asarray(faces, np.int64),
+                  "width": np.asarray(width), "k": np.asarray(k), "repeats": np.asarray(repeats),
+                  "kinds": np.asarray([r.kind for r in raysets])}
+        for r in raysets:
+            arrays[f"{r.kind}/o"] = r.origins.astype(np.float32).astype(np.float64)
+            arrays[f"{r.kind}/d"] = r.directions.astype(np.float32).astype(np.float64)
+            if r.tmax is not None:
+                arrays[f"{r.kind}/tmax"] = r.tmax.astype(np.float32).astype(np.float64)
+        np.savez(src, **arrays)
+        env = dict(os.environ, JAX_ENABLE_X64="1")
+        root = str(pathlib.Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        proc = subprocess.run([sys.executable, "-c", _X64_SCRIPT, src, dst], env=env,
+                              capture_output=True, text=True, timeout=timeout)
+        if proc.returncode != 0:
+            raise RuntimeError(f"float64 reference subprocess failed (rc={proc.returncode}):\n"
+                               f"{proc.stderr[-4000:]}")
+        data = np.load(dst, allow_pickle=False)
+        meta = json.loads(str(data["meta"]))
+        out = {}
+        for kind, rows in meta.items():
+            out[kind] = {name: {"t": data[f"{kind}/{name}/t"], "prim": data[f"{kind}/{name}/prim"],
+                                "timing": timing} for name, timing in rows.items()}
+        return out
+
+
+X64_REFERENCE = "F f64 watertight"
+
+
+def _x64_worker(src: str, dst: str) -> None:
+    """Body of the x64 subprocess (see :func:`float64_reference`)."""
+    import jax
+    import jax.numpy as jnp
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError("the float64 reference must run with JAX_ENABLE_X64=1")
+    from . import api
+    from .build import build as build_bvh
+
+    a = np.load(src, allow_pickle=False)
+    width, k, repeats = int(a["width"]), int(a["k"]), int(a["repeats"])
+    v, f = a["vertices"], a["faces"]
+    bvh64 = build_bvh(v, f, width=width, dtype=np.float64)
+    bvh32 = build_bvh(v, f, width=width, dtype=np.float32)
+    meta, arrays = {}, {}
+    for kind in [str(x) for x in a["kinds"]]:
+        tmax_np = a[f"{kind}/tmax"] if f"{kind}/tmax" in a else None
+        rows = {}
+        if kind == "shadow":
+            variants = [(X64_REFERENCE, bvh64, None, "watertight"),
+                        (f"R({k}) f64 watertight", bvh64, k, "watertight"),
+                        (f"R({k}) f32 watertight (x64 edges)", bvh32, k, "watertight")]
+        else:
+            variants = [(X64_REFERENCE, bvh64, None, "watertight"),
+                        (f"R({k}) f64 watertight", bvh64, k, "watertight"),
+                        (f"R({k}) f64 MT", bvh64, k, "moller-trumbore"),
+                        (f"R({k}) f32 watertight (x64 edges)", bvh32, k, "watertight")]
+        for name, bvh, kk, isect in variants:
+            dt = bvh.tri.dtype
+            o = jnp.asarray(a[f"{kind}/o"], dt)
+            d = jnp.asarray(a[f"{kind}/d"], dt)
+            tmax = None if tmax_np is None else jnp.asarray(tmax_np, dt)
+            if kind == "shadow":
+                fn = lambda: api.any_hit(bvh, o, d, stack_size=kk, tmax=tmax, intersector=isect)  # noqa: E731,B023
+            elif kk is None:
+                fn = lambda: api.closest_hit_full_stack(bvh, o, d, tmax=tmax, intersector=isect)  # noqa: E731,B023
+            else:
+                fn = lambda: api.closest_hit(bvh, o, d, stack_size=kk, tmax=tmax, intersector=isect)  # noqa: E731,B023
+            row, hit = time_calls(fn, repeats=repeats, n_rays=o.shape[0],
+                                  block=jax.block_until_ready, cache_size=api._trace._cache_size)
+            rows[name] = row
+            arrays[f"{kind}/{name}/t"] = np.asarray(hit.t, np.float64)
+            arrays[f"{kind}/{name}/prim"] = np.asarray(hit.prim, np.int64)
+        meta[kind] = rows
+    np.savez(dst, meta=np.asarray(json.dumps(meta)), **arrays)
+
+
+# ----------------------------------------------------------------------------- the run
+
+def _load_mesh(mesh):
+    from . import scene
+
+    if mesh is None:
+        mesh = scene.DEFAULT_SCENE
+    if isinstance(mesh, (tuple, list)) and len(mesh) == 2:
+        v, f = mesh
+        return "mesh", None, np.asarray(v, np.float64), np.asarray(f, np.int32)
+    path = scene.scene_path(mesh)
+    v, f = scene.load(mesh)
+    name = str(mesh) if isinstance(mesh, str) and str(mesh).lower() in scene.SCENES else path.stem
+    return name, str(path), v, f
+
+
+def _log(verbose, *msg):
+    if verbose:
+        print(*msg, flush=True)
+
+
+def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
+              ks: Sequence[int] = DEFAULT_KS, kinds: Sequence[str] = KINDS,
+              brute_max_tris: int = DEFAULT_BRUTE_MAX_TRIS, brute_rays: int = DEFAULT_BRUTE_RAYS,
+              repeats: int = 3, stats: bool = True, accuracy_rays: int = DEFAULT_ACCURACY_RAYS,
+              variants: bool = True, out_dir=DEFAULT_OUT_DIR, plots: bool = True, seed: int = 0,
+              verbose: bool = True) -> dict:
+    """Benchmark every configuration on the same rays; returns the result dict and writes it.
+
+    Args:
+      mesh: None (the embedded bunny), an embedded scene name, a mesh file path, or a
+        ``(vertices, faces)`` pair.
+      rays: rays per kind. width: BVH width. ks: short-stack sizes of R(k).
+      kinds: ray kinds, a subset of :data:`KINDS`.
+      brute_max_tris: brute force only for meshes with at most this many triangles, on the
+        first ``brute_rays`` rays (in batches of ``BRUTE_BATCH``).
+      repeats: timed calls per configuration after the first (best one counts).
+      stats: also run each trail configuration once with ``stats=True`` (untimed).
+      accuracy_rays: rays (the first ones of each kind) for the error metrics against the
+        float64 reference subprocess; 0 skips it.
+      variants: also time R(K)+distance, R(K)+parent and R(K)+MT (closest-hit kinds).
+      out_dir: where JSON and PNG files go (None: write nothing).
+      plots: write the PNG plots. seed: ray seed. verbose: print progress and the table.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from . import api
+    from .build import build as build_bvh
+
+    kinds = tuple(kinds)
+    for kind in kinds:
+        if kind not in KINDS:
+            raise ValueError(f"kinds contains {kind!r}, not one of {KINDS}")
+    ks = tuple(int(k) for k in ks)
+    if not ks:
+        raise ValueError("ks=() must name at least one stack size")
+    if isinstance(rays, bool) or int(rays) < 1:
+        raise ValueError(f"rays={rays!r} must be a positive integer")
+    rays = int(rays)
+    t_start = time.perf_counter()
+    name, path, v, f = _load_mesh(mesh)
+    canon = canonical_prims(f)
+    t0 = time.perf_counter()
+    bvh = build_bvh(v, f, width=width)
+    build_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        from . import oracle
+
+        embree, embree_error = oracle.Embree(v, f), None
+    except ImportError as e:  # embreex not installed (e.g. on a GPU image): no Embree rows
+        embree, embree_error = None, f"{type(e).__name__}: {e}"
+    embree_init_s = time.perf_counter() - t0
+    big = 5 if 5 in ks else max(ks)
+    brute = len(f) <= brute_max_tris
+    result = {
+        "schema": SCHEMA,
+        "mesh": {"name": name, "path": path, "triangles": int(len(f)), "vertices": int(len(v)),
+                 "duplicate_triangles": int(len(f) - len(np.unique(canon)))},
+        "bvh": {"width": bvh.width, "depth": bvh.depth, "nodes": bvh.num_nodes,
+                "max_leaf": bvh.max_leaf, "trail_words": bvh.trail_words,
+                "full_stack_size": bvh.full_stack_size, "build_s": build_s,
+                "embree_init_s": embree_init_s},
+        "embree": {"available": embree is not None, "error": embree_error},
+        "params": {"rays": rays, "width": width, "ks": list(ks), "kinds": list(kinds),
+                   "repeats": repeats, "stats": stats, "accuracy_rays": accuracy_rays,
+                   "brute_max_tris": brute_max_tris, "brute_rays": brute_rays if brute else 0,
+                   "seed": seed, "dtype": "float32", "accuracy_k": big, "variants": variants},
+        "machine": machine_info(),
+        "kinds": {},
+        "accuracy": {},
+        "files": {},
+    }
+    _log(verbose, f"[bench] {name}: {len(f)} triangles, width {width}, depth {bvh.depth}, "
+                  f"{bvh.num_nodes} nodes; {rays} rays per kind; backend {jax.default_backend()} "
+                  f"{jax.devices()}")
+    raysets, hits = {}, {}
+    for kind in kinds:
+        rs = make_rays(v, f, kind, rays, seed=seed)
+        raysets[kind] = rs
+        dt = bvh.tri.dtype
+        o, d = jnp.asarray(rs.origins, dt), jnp.asarray(rs.directions, dt)
+        tmax = None if rs.tmax is None else jnp.asarray(rs.tmax, dt)
+        jax.block_until_ready((o, d, tmax))
+        rows, hits[kind] = {}, {}
+        for cfg in configurations(ks, rs.query, brute=brute, variants=variants):
+            if cfg.kind == "embree" and embree is None:
+                continue
+            if cfg.kind == "trail":
+                fn = (lambda c=cfg: trail_call(c, bvh, o, d, tmax, rs.query))
+                row, hit = time_calls(fn, repeats=repeats, n_rays=rays, block=jax.block_until_ready,
+                                      cache_size=api._trace._cache_size)
+                prim = np.asarray(hit.prim)
+                t = np.asarray(hit.t)
+                if stats:
+                    s = jax.block_until_ready(trail_call(cfg, bvh, o, d, tmax, rs.query, stats=True))
+                    row["stats"] = summarize_stats(s.stats)
+            elif cfg.kind == "embree":
+                tm = np.inf if rs.tmax is None else rs.tmax
+                if rs.query == "any":
+                    fn = (lambda: embree.any_hit(rs.origins, rs.directions, tmax=tm))
+                else:
+                    fn = (lambda: embree.closest_hit(rs.origins, rs.directions, tmax=tm))
+                row, hit = time_calls(fn, repeats=repeats, n_rays=rays, threads=True)
+                if rs.query == "any":
+                    prim, t = np.where(hit, 0, -1), np.where(hit, 0.0, np.inf)
+                else:
+                    prim, t = hit.prim, hit.t
+            else:  # brute force, on the first brute_rays rays in batches
+                nb = min(rays, brute_rays)
+                ob, db = o[:nb], d[:nb]
+
+                def fn(ob=ob, db=db, nb=nb):
+                    parts = [api.closest_hit_brute_force(bvh, ob[i:i + BRUTE_BATCH], db[i:i + BRUTE_BATCH])
+                             for i in range(0, nb, BRUTE_BATCH)]
+                    return jax.block_until_ready(parts)
+
+                row, parts = time_calls(fn, repeats=repeats, n_rays=nb,
+                                        cache_size=api._trace._cache_size)
+                prim = np.concatenate([np.asarray(p.prim) for p in parts])
+                t = np.concatenate([np.asarray(p.t) for p in parts])
+            hits[kind][cfg.name] = (np.asarray(t), np.asarray(prim))
+            row["config"] = dataclasses.asdict(cfg)
+            rows[cfg.name] = row
+            _log(verbose, f"[bench] {kind:8s} {cfg.name:16s} {row['rays_per_s']:12.0f} rays/s  "
+                          f"first call {row['first_call_s']:.2f} s")
+        _check_agreement(rows, hits[kind], canon, rs.query)
+        result["kinds"][kind] = {"rays": rays, "query": rs.query, "rows": rows,
+                                 "hit_rate": float(np.mean(hits[kind]["F"][1] >= 0)),
+                                 "ratios": ratios(rows, ks, big)}
+    if accuracy_rays and accuracy_rays > 0:
+        result["accuracy"] = _accuracy(v, f, raysets, hits, result, canon, width=width, k=big,
+                                       n=min(rays, int(accuracy_rays)), repeats=repeats,
+                                       verbose=verbose)
+    result["elapsed_s"] = time.perf_counter() - t_start
+    if hasattr(os, "getloadavg"):
+        result["machine"]["load_average_end"] = list(os.getloadavg())
+    if out_dir is not None:
+        write_outputs(result, out_dir, plots=plots)
+    _log(verbose, format_table(result))
+    return result
+
+
+def _check_agreement(rows, hits, canon, query):
+    """Per configuration: rays whose (canonical) primitive differs from F's, and rays whose t
+    differs from F's bit for bit (trail configurations share the arithmetic, so both should be 0
+    for them; Embree's and the MT test's answers may differ)."""
+    t_f, p_f = hits["F"]
+    for name, row in rows.items():
+        t, p = hits[name]
+        n = len(p)
+        pa, pb = canon_of(p, canon), canon_of(p_f[:n], canon)
+        if query == "any":
+            pa, pb = pa >= 0, pb >= 0
+        row["differs_from_F"] = int(np.sum(pa != pb))
+        if query == "closest":
+            row["t_differs_from_F"] = int(np.sum(np.asarray(t, np.float64) != np.asarray(t_f[:n], np.float64)))
+
+
+def ratios(rows: dict, ks, big: int) -> dict:
+    """Speed ratios (rays/s of A / rays/s of B) between configurations of one kind."""
+    r = {name: row["rays_per_s"] for name, row in rows.items()}
+    out = {}
+
+    def add(a, b):
+        if a in r and b in r and r[b] > 0:
+            out[f"{a}/{b}"] = r[a] / r[b]
+
+    for k in ks:
+        add(f"R({k})", "embree")
+        add(f"R({k})", "F")
+    add("F", "embree")
+    add("F+cull", "F")
+    add("F+cull", "embree")
+    add(f"R({big})", "F+cull")
+    for v in ("distance", "parent", "MT"):
+        add(f"R({big})+{v}", f"R({big})")
+    add("brute", "F")
+    add("brute", "embree")
+    return out
+
+
+def _accuracy(v, f, raysets, hits, result, canon, *, width, k, n, repeats, verbose) -> dict:
+    """Error metrics of every configuration (and the x64 options) against the float64 reference."""
+    sets = [raysets[kind].head(n) for kind in raysets]
+    _log(verbose, f"[bench] float64 reference (x64 subprocess) on {n} rays per kind")
+    ref = float64_reference(v, f, sets, width=width, k=k, repeats=repeats)
+    out = {}
+    for kind, x64 in ref.items():
+        query = raysets[kind].query
+        rt, rp = x64[X64_REFERENCE]["t"], x64[X64_REFERENCE]["prim"]
+        rows = []
+        candidates = [(name, *hits[kind][name], result["kinds"][kind]["rows"][name]["rays_per_s"],
+                       "float32") for name in hits[kind]]
+        candidates += [(name, x["t"], x["prim"], x["timing"]["rays_per_s"], "x64")
+                       for name, x in x64.items()]
+        for name, t, p, rps, where in candidates:
+            m = min(n, len(p))
+            if query == "any":
+                err = occlusion_metrics(np.asarray(p[:m]) >= 0, rp[:m] >= 0)
+            else:
+                err = error_metrics(t[:m], p[:m], rt[:m], rp[:m], canon)
+            rows.append({"name": name, "rays_per_s": rps, "run": where, **err})
+        out[kind] = {"rays": n, "reference": X64_REFERENCE + " (x64 subprocess)", "rows": rows,
+                     "x64_timing": {name: x["timing"] for name, x in x64.items()}}
+    return out
+
+
+# ----------------------------------------------------------------------------- output
+
+def format_table(result: dict) -> str:
+    """The rays/s table (one column per ray kind) and the accuracy table, as markdown."""
+    kinds = list(result["kinds"])
+    names = []
+    for kind in kinds:
+        for name in result["kinds"][kind]["rows"]:
+            if name not in names:
+                names.append(name)
+    m = result["mesh"]
+    b = result["bvh"]
+    lines = [f"### {m['name']} ({m['triangles']} triangles), width {b['width']}, depth {b['depth']}, "
+             f"{result['params']['rays']} rays per kind, {result['machine']['jax_backend']} "
+             f"({result['machine']['cpu_model']})", ""]
+    head = "| config | " + " | ".join(f"{k} rays/s | steps" for k in kinds) + " | first call s |"
+    lines += [head, "|---|" + "---:|---:|" * len(kinds) + "---:|"]
+    for name in names:
+        cells, first = [], []
+        for kind in kinds:
+            row = result["kinds"][kind]["rows"].get(name)
+            if row is None:
+                cells += ["", ""]
+                continue
+            rps = f"{row['rays_per_s']:,.0f}"
+            if row["rays"] != result["kinds"][kind]["rays"]:
+                rps += f" ({row['rays']} rays)"
+            steps = row.get("stats", {}).get("steps", {}).get("mean")
+            cells += [rps, "" if steps is None else f"{steps:.2f}"]
+            first.append(f"{row['first_call_s']:.1f}")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {'/'.join(first)} |")
+    lines.append("")
+    for kind in kinds:
+        rat = result["kinds"][kind]["ratios"]
+        lines.append(f"{kind} ratios: " + ", ".join(f"{k} {x:.3g}" for k, x in rat.items()))
+    for kind, acc in result.get("accuracy", {}).items():
+        lines += ["", f"accuracy ({kind}, {acc['rays']} rays, reference {acc['reference']}):", "",
+                  "| config | run | rays/s | wrong prim | hit/miss | t ulps mean | p99 | max |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|"]
+        def g(r, key):
+            return f"{r[key]:.3g}" if key in r else "-"
+
+        for r in acc["rows"]:
+            lines.append(f"| {r['name']} | {r['run']} | {r['rays_per_s']:,.0f} | "
+                         f"{r['wrong_prim_rate']:.2e} | {r['hit_miss_rate']:.2e} | "
+                         f"{g(r, 't_ulps_mean')} | {g(r, 't_ulps_p99')} | {g(r, 't_ulps_max')} |")
+    return "\n".join(lines)
+
+
+def _json_default(x):
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def write_outputs(result: dict, out_dir, *, plots: bool = True) -> dict:
+    """Write the JSON (and the PNG plots) of ``result`` under ``out_dir``; returns the paths."""
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"bench-{result['mesh']['name']}-w{result['bvh']['width']}"
+    files = {"json": str(out / f"{stem}.json")}
+    if plots:
+        files["rays_per_s_png"] = str(out / f"{stem}-rays_per_s.png")
+        plot_rays_per_second(result, files["rays_per_s_png"])
+        if result.get("accuracy"):
+            files["speed_vs_error_png"] = str(out / f"{stem}-speed_vs_error.png")
+            rows = {kind: [(r["name"], r["rays_per_s"], r) for r in acc["rows"]]
+                    for kind, acc in result["accuracy"].items()}
+            plot_speed_vs_error(rows, files["speed_vs_error_png"],
+                                title=f"{result['mesh']['name']}, width {result['bvh']['width']}")
+    result["files"] = files
+    with open(files["json"], "w") as fh:
+        json.dump(result, fh, indent=1, default=_json_default, allow_nan=True)
+    return files
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_rays_per_second(result: dict, path) -> None:
+    """Bars of rays/s per configuration, one group of bars per ray kind (log scale)."""
+    plt = _pyplot()
+    kinds = list(result["kinds"])
+    names = []
+    for kind in kinds:
+        for name in result["kinds"][kind]["rows"]:
+            if name not in names:
+                names.append(name)
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(names) * max(1, len(kinds)) ** 0.5 + 3), 4.5))
+    w = 0.8 / max(1, len(kinds))
+    x = np.arange(len(names))
+    for i, kind in enumerate(kinds):
+        rows = result["kinds"][kind]["rows"]
+        vals = [rows[n]["rays_per_s"] if n in rows else 0 for n in names]
+        ax.bar(x + (i - (len(kinds) - 1) / 2) * w, vals, w, label=kind)
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, rotation=35, ha="right")
+    ax.set_yscale("log")
+    ax.set_ylabel("rays / s (best of %d)" % result["params"]["repeats"])
+    m, b = result["mesh"], result["bvh"]
+    ax.set_title(f"{m['name']} ({m['triangles']} tris), width {b['width']}, "
+                 f"{result['params']['rays']} rays, {result['machine']['jax_backend']}")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_speed_vs_error(rows, path, *, metrics=("wrong_prim_rate", "t_ulps_p99"),
+                        title: str = "") -> None:
+    """Speed against error: ``rows`` is a list of (name, rays/s, {metric: value}) tuples, or a
+    dict {group (ray kind): such a list}. One panel per metric, rays/s on x (log), the metric
+    on y (symlog: zero errors stay visible); each point labelled with its name."""
+    plt = _pyplot()
+    groups = rows if isinstance(rows, dict) else {"": rows}
+    fig, axes = plt.subplots(1, len(metrics), figsize=(6 * len(metrics), 4.8), squeeze=False)
+    markers = "osd^v<>"
+    for ax, metric in zip(axes[0], metrics):
+        for gi, (group, items) in enumerate(groups.items()):
+            pts = [(name, rps, err.get(metric)) for name, rps, err in items
+                   if err.get(metric) is not None and rps and rps > 0]
+            if not pts:
+                continue
+            ax.scatter([p[1] for p in pts], [p[2] for p in pts], marker=markers[gi % len(markers)],
+                       label=group or None)
+            for name, rps, e in pts:
+                ax.annotate(name, (rps, e), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_yscale("symlog", linthresh=1e-6 if "rate" in metric else 1.0)
+        ax.set_ylim(bottom=0)
+        ax.set_xlabel("rays / s")
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+        if len(groups) > 1:
+            ax.legend()
+    fig.suptitle(("speed against error " + title).strip())
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------- command line
+
+def _int_list(text):
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers")
+
+
+def _kind_list(text):
+    kinds = tuple(x.strip() for x in text.split(",") if x.strip())
+    bad = [k for k in kinds if k not in KINDS]
+    if bad or not kinds:
+        raise argparse.ArgumentTypeError(f"kinds={text!r}: each must be one of {KINDS}")
+    return kinds
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The arguments of ``trail bench [MESH]`` (and ``python -m trail.bench``)."""
+    parser.add_argument("mesh", nargs="?", default=None,
+                        help="embedded scene name (bunny, fandisk, ...) or mesh file; default bunny")
+    parser.add_argument("--rays", type=int, default=DEFAULT_RAYS, help="rays per kind (default 2**20)")
+    parser.add_argument("--width", type=int, default=6, help="BVH width (default 6)")
+    parser.add_argument("--ks", type=_int_list, default=DEFAULT_KS,
+                        help="short-stack sizes, comma-separated (default 0,1,2,5,8)")
+    parser.add_argument("--kinds", type=_kind_list, default=KINDS,
+                        help="ray kinds, comma-separated (default camera,diffuse,shadow)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls after the first (best counts)")
+    parser.add_argument("--brute-max-tris", type=int, default=DEFAULT_BRUTE_MAX_TRIS,
+                        help="run brute force only on meshes with at most this many triangles")
+    parser.add_argument("--brute-rays", type=int, default=DEFAULT_BRUTE_RAYS,
+                        help="rays (the first ones) for brute force")
+    parser.add_argument("--accuracy-rays", type=int, default=DEFAULT_ACCURACY_RAYS,
+                        help="rays for the error metrics against the float64 reference (0: skip)")
+    parser.add_argument("--no-stats", action="store_true", help="skip the untimed stats=True runs")
+    parser.add_argument("--no-variants", action="store_true",
+                        help="skip R(K)+distance, R(K)+parent and R(K)+MT")
+    parser.add_argument("--no-plots", action="store_true", help="write no PNG plots")
+    parser.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help="output folder (default out/bench)")
+    parser.add_argument("--seed", type=int, default=0, help="ray seed")
+    parser.add_argument("--quiet", action="store_true", help="print only the table")
+    return parser
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    result = run_bench(args.mesh, rays=args.rays, width=args.width, ks=args.ks, kinds=args.kinds,
+                       brute_max_tris=args.brute_max_tris, brute_rays=args.brute_rays,
+                       repeats=args.repeats, stats=not args.no_stats,
+                       accuracy_rays=args.accuracy_rays, variants=not args.no_variants,
+                       out_dir=args.out_dir,
+                       plots=not args.no_plots, seed=args.seed, verbose=not args.quiet)
+    if args.quiet:
+        print(format_table(result))
+    print(f"wrote {result['files'].get('json')}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="trail bench", description=__doc__.split("\n\n")[0])
+    add_arguments(parser)
+    return run_from_args(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

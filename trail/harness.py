@@ -1,0 +1,128 @@
+"""Traversals for the property harness: many small trees, a handful of compiled programs.
+
+Every generated tree is padded into a bucket (16-wide node rows, node and triangle counts rounded
+up to a power of two) and its rays into a bucket of ray counts; the tree's true width N and the
+stack size k are passed as traced int32 values, so one compiled R(k) serves every N in 2...16 and
+every k in 0...32. This is the same kernel code as the public functions (only the static-vs-
+traced status of N and k differs), with the same arithmetic; the public path is checked against
+it in tests/test_harness.py.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import brute, full_stack, intersect, restart, visit
+from .bvh import BVH, MAX_TRAIL_WORDS, MAX_WIDTH, next_bucket, pad
+from .restart import MAX_STACK
+
+
+class Result(NamedTuple):
+    """Per-ray numpy results of one traversal (miss: t = inf, prim = -1)."""
+
+    t: np.ndarray
+    prim: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    n_hits: np.ndarray
+    stats: visit.Stats  # numpy arrays
+    leaves: np.ndarray  # [R, capacity] visited leaf ids (first triangle row), -1 past the end
+    n_leaves: np.ndarray  # [R]
+
+
+RECORD = 64  # visit-record capacity; properties only judge rays whose record did not overflow
+
+
+# (small, large) bucket sizes: generated trees fit the small one unless they are deep chains;
+# anything bigger (BVHs built from real meshes) goes to the next power of two.
+NODE_BUCKETS = (32, 256)
+TRIANGLE_BUCKETS = (64,)
+DEPTH_BUCKETS = (16, 256)
+
+
+def _bucket_of(n: int, buckets) -> int:
+    for b in buckets:
+        if n <= b:
+            return b
+    return next_bucket(n)
+
+
+def _small(bvh: BVH) -> bool:
+    return bvh.num_nodes <= NODE_BUCKETS[0] and bvh.depth <= DEPTH_BUCKETS[0]
+
+
+def bucket(bvh: BVH) -> BVH:
+    """Pad a BVH into the harness's layout: 16 slots, node and triangle rows in a few buckets
+    (a small class for most generated trees, a large one for deep chains)."""
+    nodes = NODE_BUCKETS[0] if _small(bvh) else _bucket_of(max(bvh.num_nodes, NODE_BUCKETS[1]), NODE_BUCKETS)
+    return pad(bvh, width=MAX_WIDTH, nodes=nodes,
+               triangles=_bucket_of(bvh.num_triangles, TRIANGLE_BUCKETS))
+
+
+def _depth_bucket(bvh: BVH) -> int:
+    return DEPTH_BUCKETS[0] if _small(bvh) else _bucket_of(max(bvh.depth, DEPTH_BUCKETS[1]), DEPTH_BUCKETS)
+
+
+@functools.partial(jax.jit, static_argnames=("algorithm", "cull", "query", "intersector",
+                                             "record", "depth"))
+def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, *, algorithm, cull,
+         query, intersector, record, depth):
+    bvh = BVH(lo, hi, kind, index, count, tri, prim, width=MAX_WIDTH, depth=depth,
+              max_leaf=16)
+
+    def one(o1, d1, t0, t1):
+        ray = intersect.make_ray(o1, d1, t0, t1)
+        if algorithm == "brute":
+            best = brute.trace(bvh, ray, intersector=intersector)
+            z = jnp.asarray(0, jnp.int32)
+            return full_stack.Trace(visit.Query(best, z), visit.zero_stats(), visit.empty_record(record))
+        if algorithm == "full":
+            return full_stack.trace(bvh, ray, cull=cull == "distance", intersector=intersector,
+                                    query=query, record=record)
+        return restart.trace(bvh, ray, capacity=MAX_STACK, k=k, width=width, cull=cull,
+                             intersector=intersector, query=query, record=record,
+                             words=MAX_TRAIL_WORDS)
+
+    return jax.vmap(one)(o, d, tmin, tmax)
+
+
+def trace(bvh: BVH, origins, directions, *, algorithm: str, width: int | None = None, k: int = 0,
+          cull: str = "none", query: str = "closest", intersector: str = "watertight",
+          tmin=None, tmax=None, record: int = RECORD, padded: BVH | None = None) -> Result:
+    """Run one traversal on a (small) BVH: algorithm "restart" (R(k)), "full" (F; cull="distance"
+    gives F+cull) or "brute". ``padded`` may pass ``bucket(bvh)`` when it is already made."""
+    o = np.asarray(origins, np.float32).reshape(-1, 3)
+    d = np.asarray(directions, np.float32).reshape(-1, 3)
+    r = o.shape[0]
+    rb = next_bucket(r, minimum=16)
+    t0 = np.broadcast_to(np.asarray(0.0 if tmin is None else tmin, np.float32), (r,))
+    t1 = np.broadcast_to(np.asarray(np.inf if tmax is None else tmax, np.float32), (r,))
+
+    def grow(x, fill):
+        out = np.full((rb,) + x.shape[1:], fill, np.float32)
+        out[:r] = x
+        return out
+
+    pb = bucket(bvh) if padded is None else padded
+    n = bvh.width if width is None else width
+    tr = _run(pb.lo, pb.hi, pb.kind, pb.index, pb.count, pb.tri, pb.prim,
+              grow(o, 0.0), grow(d, 1.0), grow(t0, 0.0), grow(t1, -np.inf),
+              jnp.asarray(n, jnp.int32), jnp.asarray(k, jnp.int32), algorithm=algorithm,
+              cull=cull, query=query, intersector=intersector, record=record,
+              depth=_depth_bucket(bvh))
+    tr = jax.tree_util.tree_map(lambda x: np.asarray(x)[:r], tr)
+    best = tr.query.best
+    miss = best.t == np.inf
+    return Result(t=best.t, prim=np.where(miss, -1, best.prim).astype(np.int32),
+                  u=np.where(miss, 0, best.u), v=np.where(miss, 0, best.v),
+                  n_hits=tr.query.n_hits, stats=tr.stats, leaves=tr.record.leaves,
+                  n_leaves=tr.record.n)
+
+
+def compile_count() -> int:
+    return _run._cache_size()

@@ -88,8 +88,8 @@ def tree_shapes(draw, width: int, *, max_nodes: Optional[int] = None,
         state["tri"] += c
         return ids
 
-    def slots_used():
-        used = draw(st.integers(1, width))
+    def slots_used():  # full nodes half of the time: the trail's N-1 counter needs N hit children
+        used = draw(st.one_of(st.just(width), st.integers(1, width)))
         order = draw(st.permutations(range(width)))
         return sorted(order[:used]) if draw(st.booleans()) else list(order[:used])
 
@@ -214,8 +214,10 @@ def ray_sets(draw, bvh: "trail.BVH", *, min_rays: int = 1, max_rays: Optional[in
             target = rng.dirichlet(np.ones(3)) @ t
         else:
             target = rng.uniform(slo - ext, shi + ext)
-        origin_kind = draw(st.sampled_from(("outside", "inside", "face")))
-        if origin_kind == "outside":
+        origin_kind = draw(st.sampled_from(("outside", "inside", "face", "on-triangle")))
+        if origin_kind == "on-triangle":  # hits at t = 0, ties between triangles sharing it
+            origin = t[rng.integers(3)] if rng.random() < 0.5 else rng.dirichlet(np.ones(3)) @ t
+        elif origin_kind == "outside":
             origin = rng.uniform(slo - 2 * ext, shi + 2 * ext)
         elif origin_kind == "inside":
             b = rng.integers(len(lo))
@@ -336,3 +338,75 @@ def cases(draw, *, width=None, k=None, max_nodes: Optional[int] = None,
     o, d, t0, t1, rk = draw(ray_sets(bvh, max_rays=max_rays, allow_invalid=allow_invalid))
     return Case(width=n, k=kk, tree=tree, triangles=tris, slack=slack, shape=shape, geometry=kind,
                 origins=o, directions=d, tmin=t0, tmax=t1, ray_kinds=rk, bvh=bvh)
+
+
+MESHES = ("bunny", "fandisk", "torus", "box", "featuretype")
+
+
+@dataclasses.dataclass
+class MeshCase:
+    """Rays against a BVH built from a real mesh (for the Embree theorem)."""
+
+    mesh: str
+    width: int
+    k: int
+    vertices: np.ndarray
+    faces: np.ndarray
+    origins: np.ndarray
+    directions: np.ndarray
+    ray_kind: str
+    bvh: "trail.BVH" = dataclasses.field(repr=False, default=None)
+    padded: "trail.BVH" = dataclasses.field(repr=False, default=None)
+
+    def describe(self) -> str:
+        return (f"mesh={self.mesh!r}, width={self.width}, k={self.k}, rays={self.ray_kind}\n"
+                f"origins = np.array({self.origins.tolist()!r}, np.float32)\n"
+                f"directions = np.array({self.directions.tolist()!r}, np.float32)")
+
+
+_MESH_CACHE: dict = {}
+
+
+def _mesh_bvh(name: str, width: int):
+    key = (name, width)
+    if key not in _MESH_CACHE:
+        from trail import scene
+
+        from trail.bvh import pad
+
+        v, f = scene.load(scene.scene_path(name))
+        bvh = trail.build(v, f, width=width)
+        # one padded layout for every embedded mesh and width: one compiled traversal
+        size = max(MESH_BUCKET, 1 << (max(bvh.num_nodes, bvh.num_triangles) - 1).bit_length())
+        _MESH_CACHE[key] = (v, f, bvh, pad(bvh, width=MAX_WIDTH, nodes=size, triangles=size))
+    return _MESH_CACHE[key]
+
+
+MESH_BUCKET = 16384
+
+
+@st.composite
+def mesh_cases(draw, *, meshes=None, width=None, k=None, max_rays: Optional[int] = None):
+    """A :class:`MeshCase`: one of the embedded meshes (``meshes``, default all of MESHES), a BVH
+    built from it (width drawn from 2, 4, 6, 8, 16 unless given), k, and up to ``max_rays``
+    (default 32) rays: camera rays, random rays, or rays aimed at random surface points."""
+    from trail import rays
+
+    names = MESHES if meshes is None else tuple(meshes)
+    name = draw(st.sampled_from(names))
+    n = draw(st.sampled_from((2, 4, 6, 8, 16))) if width is None else width
+    kk = draw(stack_sizes()) if k is None else k
+    v, f, bvh, padded = _mesh_bvh(name, n)
+    count = draw(st.integers(1, 32 if max_rays is None else max_rays))
+    seed = draw(st.integers(0, 2**31 - 1))
+    kind = draw(st.sampled_from(("camera", "random", "aimed")))
+    if kind == "camera":
+        o, d = rays.camera_rays(v, count, seed=seed)
+    elif kind == "random":
+        o, d = rays.random_rays(v, count, seed=seed)
+    else:
+        rng = np.random.default_rng(seed)
+        o, _ = rays.random_rays(v, count, seed=seed + 1)
+        w = rng.dirichlet(np.ones(3), count)
+        d = np.einsum("nk,nkc->nc", w, v[f[rng.integers(0, len(f), count)]]) - o
+    return MeshCase(name, n, kk, v, f, o.astype(np.float32), d.astype(np.float32), kind, bvh, padded)

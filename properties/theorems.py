@@ -183,3 +183,81 @@ THEOREMS = {
     "enough_stack_means_no_restart": enough_stack_means_no_restart,
     "terminates_within_bound": terminates_within_bound,
 }
+
+
+# ---- Theorem 3: Embree ---------------------------------------------------------------------
+
+T_TOLERANCE = 1e-5  # relative |t_trail - t_embree| / t accepted as the same hit distance
+GRAZE = 1e-5  # a float64 barycentric this close to 0 is an edge/vertex graze
+
+
+def _f64_hit(o, d, tri):
+    """Float64 Moller-Trumbore of one ray against one triangle: (t, u, v) with no interval
+    check (inf when parallel)."""
+    v0, v1, v2 = (np.asarray(x, np.float64) for x in tri)
+    o, d = np.asarray(o, np.float64), np.asarray(d, np.float64)
+    e1, e2 = v1 - v0, v2 - v0
+    p = np.cross(d, e2)
+    det = e1 @ p
+    if det == 0:
+        return np.inf, np.nan, np.nan
+    s = o - v0
+    u = (s @ p) / det
+    q = np.cross(s, e1)
+    return (e2 @ q) / det, u, (d @ q) / det
+
+
+def classify(o, d, tri_of, a_t, a_prim, b_t, b_prim):
+    """Classify a disagreement between two closest hits (a: trail, b: Embree) on one ray:
+    "agree", "tie" (different primitives within T_TOLERANCE of the same t), "graze" (a hit
+    within GRAZE of an edge or vertex in float64), or "mismatch"."""
+    if a_prim == b_prim:
+        if a_prim < 0 or abs(a_t - b_t) <= T_TOLERANCE * max(abs(b_t), 1e-30):
+            return "agree"
+        return "mismatch"
+    hits = [(t, p) for t, p in ((a_t, a_prim), (b_t, b_prim)) if p >= 0]
+    for _, p in hits:
+        _, u, v = _f64_hit(o, d, tri_of(p))
+        if min(u, v, 1 - u - v) < GRAZE:
+            return "graze"
+    if len(hits) == 2:  # both hit: a tie when the two triangles are hit at the same float64 t
+        ta = _f64_hit(o, d, tri_of(a_prim))[0]
+        tb = _f64_hit(o, d, tri_of(b_prim))[0]
+        if abs(ta - tb) <= T_TOLERANCE * max(abs(ta), abs(tb), 1e-30):
+            return "tie"
+    return "mismatch"
+
+
+_EMBREE: dict = {}
+
+
+def agrees_with_embree(case):
+    """Theorem 3. On a real mesh, trail's closest hit (R(k), the BVH the builder makes) and
+    Embree's (robust mode) agree on the primitive, and on t within T_TOLERANCE relative, except
+    on rays whose answer is ambiguous; every disagreement is classified (see :func:`classify`)
+    and a "mismatch" fails.
+
+    Preconditions: valid rays (finite, non-zero direction) against an embedded mesh."""
+    from trail.oracle import Embree
+
+    if case.mesh not in _EMBREE:
+        _EMBREE[case.mesh] = Embree(case.vertices, case.faces)
+    ref = _EMBREE[case.mesh].closest_hit(case.origins, case.directions)
+    got = harness.trace(case.bvh, case.origins, case.directions, algorithm="restart",
+                        width=case.width, k=case.k, padded=case.padded)
+    v32 = case.vertices.astype(np.float32)
+
+    def tri_of(p):
+        return v32[case.faces[p]]
+
+    kinds = {}
+    for i in range(len(got.t)):
+        c = classify(case.origins[i], case.directions[i], tri_of, float(got.t[i]), int(got.prim[i]),
+                     float(ref.t[i]), int(ref.prim[i]))
+        kinds[c] = kinds.get(c, 0) + 1
+        assert c != "mismatch", (f"ray {i}: trail R({case.k}) t={got.t[i]!r} prim={got.prim[i]}, "
+                                 f"Embree t={ref.t[i]!r} prim={ref.prim[i]}\n{case.describe()}")
+    return kinds
+
+
+MESH_THEOREMS = {"agrees_with_embree": agrees_with_embree}

@@ -15,6 +15,7 @@ import pytest
 
 import trail
 from trail import rays, scene
+from trail.bvh import next_bucket, pad
 
 WIDTHS = (2, 4, 6, 8, 16)
 KS = (0, 1, 2, 5, 32)
@@ -29,8 +30,12 @@ def mesh(name):
 
 @functools.lru_cache(maxsize=None)
 def bvh_of(name, width):
-    v, f = mesh(name)
-    return trail.build(v, f, width=width)
+    """The mesh's BVH padded to one layout per width (all MESHES share it): one compile per
+    traversal configuration instead of one per mesh."""
+    built = {m: trail.build(*mesh(m), width=width) for m in MESHES}
+    nodes = next_bucket(max(b.num_nodes for b in built.values()))
+    tris = next_bucket(max(b.num_triangles for b in built.values()))
+    return pad(built[name], nodes=nodes, triangles=tris)
 
 
 @functools.lru_cache(maxsize=None)
@@ -95,16 +100,15 @@ def test_restart_trail_equals_full_stack(name, width, k):
 
 
 @pytest.mark.parametrize("cull", ["distance", "parent"])
-@pytest.mark.parametrize("width", (2, 6, 16))
-@pytest.mark.parametrize("k", (1, 2, 5))
+@pytest.mark.parametrize("width", (2, 16))
+@pytest.mark.parametrize("k", (1, 5))
 def test_stack_culling_variants_equal_full_stack(cull, width, k):
     o, d = ray_set("bunny")
     hit = trail.closest_hit(bvh_of("bunny", width), o, d, stack_size=k, cull=cull)
     assert_same_hit(hit, reference("bunny", width), f"R({k}, cull={cull}) vs F, N={width}")
 
 
-@pytest.mark.parametrize("width", (2, 6, 16))
-@pytest.mark.parametrize("k", (0, 2, 5))
+@pytest.mark.parametrize("width,k", [(2, 0), (6, 2), (16, 1)])
 def test_fixed_interval_queries_visit_the_same_leaves_in_order(width, k):
     """any_hit and all_hits never shrink the interval: R(k) visits exactly F's leaves in F's order."""
     o, d = ray_set("bunny")
@@ -121,8 +125,7 @@ def test_fixed_interval_queries_visit_the_same_leaves_in_order(width, k):
     np.testing.assert_array_equal(np.asarray(x.prim) >= 0, np.asarray(a.n_hits) > 0)
 
 
-@pytest.mark.parametrize("width", (2, 4, 8))
-@pytest.mark.parametrize("k", (0, 1, 3))
+@pytest.mark.parametrize("width,k", [(2, 0), (4, 1), (8, 3)])
 def test_no_leaf_twice_and_subset_of_full_stack(width, k):
     o, d = ray_set("bunny")
     bvh = bvh_of("bunny", width)

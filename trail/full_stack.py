@@ -34,10 +34,12 @@ def iteration_cap(bvh: BVH) -> int:
     return 2 * bvh.num_nodes * bvh.width + 4
 
 
-def trace(bvh: BVH, ray: intersect.Ray, *, cull: bool, intersector: str, query: str,
-          record: int) -> Trace:
+def trace(bvh: BVH, ray: intersect.Ray, *, cull, intersector: str, query, record: int) -> Trace:
+    """Trace one ray. ``cull`` is a bool or a traced bool; ``query`` a name of visit.QUERIES or
+    a traced index into it (see :func:`trail.visit.choice`)."""
     cap_stack = bvh.full_stack_size
-    st0 = short_stack.empty(cap_stack, cap_stack, with_last=False, with_dist=cull, dtype=ray.org.dtype)
+    with_dist = cull is not False
+    st0 = short_stack.empty(cap_stack, cap_stack, with_last=False, with_dist=with_dist, dtype=ray.org.dtype)
     q0 = visit.Query(intersect.no_hit(ray.org.dtype), jnp.asarray(0, jnp.int32))
     valid = ray.tmax >= ray.tmin
     state0 = (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), st0, q0,
@@ -69,7 +71,7 @@ def trace(bvh: BVH, ray: intersect.Ray, *, cull: bool, intersector: str, query: 
 
         top_ref, _, top_dist = short_stack.peek(st)
         lim_after = visit.limit(ray, q, query)
-        skip = (top_dist > intersect.cull_bound(lim_after, ray.zero)) if cull else jnp.asarray(False)
+        skip = (cull & (top_dist > intersect.cull_bound(lim_after, ray.zero))) if with_dist else jnp.asarray(False)
         empty = st.size == 0
         mode_pop = jnp.where(empty, DONE, jnp.where(skip, POP, VISIT))
         new_mode = jnp.where(descend, VISIT, mode_pop)

@@ -10,6 +10,7 @@ it in tests/test_harness.py.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from typing import NamedTuple
 
@@ -19,7 +20,7 @@ import numpy as np
 
 from . import brute, full_stack, intersect, restart, visit
 from .bvh import BVH, MAX_TRAIL_WORDS, MAX_WIDTH, next_bucket, pad
-from .restart import MAX_STACK
+from .restart import CULLS, MAX_STACK
 
 
 class Result(NamedTuple):
@@ -68,10 +69,12 @@ def _depth_bucket(bvh: BVH) -> int:
     return DEPTH_BUCKETS[0] if _small(bvh) else _bucket_of(max(bvh.depth, DEPTH_BUCKETS[1]), DEPTH_BUCKETS)
 
 
-@functools.partial(jax.jit, static_argnames=("algorithm", "cull", "query", "intersector",
-                                             "record", "depth"))
-def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, *, algorithm, cull,
-         query, intersector, record, depth):
+@functools.partial(jax.jit, static_argnames=("algorithm", "intersector", "record", "depth", "variant"))
+def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, cull, query, *,
+         algorithm, intersector, record, depth, variant):
+    """cull: traced index into restart.CULLS; query: traced index into visit.QUERIES.
+    ``variant`` only labels the compile cache: tests that plant a fault by monkeypatching a
+    kernel function run under their own label, so the real kernels' compiles stay cached."""
     bvh = BVH(lo, hi, kind, index, count, tri, prim, width=MAX_WIDTH, depth=depth,
               max_leaf=16)
 
@@ -82,7 +85,7 @@ def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, *, a
             z = jnp.asarray(0, jnp.int32)
             return full_stack.Trace(visit.Query(best, z), visit.zero_stats(), visit.empty_record(record))
         if algorithm == "full":
-            return full_stack.trace(bvh, ray, cull=cull == "distance", intersector=intersector,
+            return full_stack.trace(bvh, ray, cull=cull == CULLS.index("distance"), intersector=intersector,
                                     query=query, record=record)
         return restart.trace(bvh, ray, capacity=MAX_STACK, k=k, width=width, cull=cull,
                              intersector=intersector, query=query, record=record,
@@ -93,7 +96,8 @@ def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, *, a
 
 def trace(bvh: BVH, origins, directions, *, algorithm: str, width: int | None = None, k: int = 0,
           cull: str = "none", query: str = "closest", intersector: str = "watertight",
-          tmin=None, tmax=None, record: int = RECORD, padded: BVH | None = None) -> Result:
+          tmin=None, tmax=None, record: int = RECORD, padded: BVH | None = None,
+          variant: str | None = None) -> Result:
     """Run one traversal on a (small) BVH: algorithm "restart" (R(k)), "full" (F; cull="distance"
     gives F+cull) or "brute". ``padded`` may pass ``bucket(bvh)`` when it is already made."""
     o = np.asarray(origins, np.float32).reshape(-1, 3)
@@ -112,8 +116,10 @@ def trace(bvh: BVH, origins, directions, *, algorithm: str, width: int | None = 
     n = bvh.width if width is None else width
     tr = _run(pb.lo, pb.hi, pb.kind, pb.index, pb.count, pb.tri, pb.prim,
               grow(o, 0.0), grow(d, 1.0), grow(t0, 0.0), grow(t1, -np.inf),
-              jnp.asarray(n, jnp.int32), jnp.asarray(k, jnp.int32), algorithm=algorithm,
-              cull=cull, query=query, intersector=intersector, record=record,
+              jnp.asarray(n, jnp.int32), jnp.asarray(k, jnp.int32),
+              jnp.asarray(CULLS.index(cull), jnp.int32), jnp.asarray(visit.QUERIES.index(query), jnp.int32),
+              algorithm=algorithm, intersector=intersector, record=record,
+              variant=(_VARIANT[0] if variant is None else variant) if algorithm == "restart" else "",
               depth=_depth_bucket(bvh))
     tr = jax.tree_util.tree_map(lambda x: np.asarray(x)[:r], tr)
     best = tr.query.best
@@ -122,6 +128,23 @@ def trace(bvh: BVH, origins, directions, *, algorithm: str, width: int | None = 
                   u=np.where(miss, 0, best.u), v=np.where(miss, 0, best.v),
                   n_hits=tr.query.n_hits, stats=tr.stats, leaves=tr.record.leaves,
                   n_leaves=tr.record.n)
+
+
+_VARIANT = [""]
+
+
+@contextlib.contextmanager
+def compiled_as(label: str):
+    """Compile (and cache) R(k) in this block under ``label``: for tests that plant a fault in
+    the restart-trail traversal by monkeypatching a kernel function, so the real kernel's
+    compile is neither reused for the fault nor evicted by it. F and brute force keep their
+    real compiles: they are the references the faulty R(k) is judged against."""
+    old = _VARIANT[0]
+    _VARIANT[0] = label
+    try:
+        yield
+    finally:
+        _VARIANT[0] = old
 
 
 def compile_count() -> int:

@@ -8,7 +8,17 @@ Rounding is named where it is handled:
   is never missed because of rounding in the slab distances;
 - the cull bound used against the best hit is scaled the same way, so a child that contains
   the current best hit is never culled by it (the restart trail's counters stay valid when hits
-  lie on box faces: see ALGORITHM.md, "A shrinking ray removes children only from the far end").
+  lie on box faces: see ALGORITHM.md, "A shrinking ray removes children only from the far end");
+- a triangle hit's distance is never below the entry distance of the triangle's own bounding box
+  as :func:`box_entry` computes it (:func:`triangles` clamps it there, see
+  :func:`clamp_to_entry`), so the cull test is conservative with respect to the triangle test by
+  construction, whatever the triangle test's error (the ``2 gamma(3)`` slack alone is not enough:
+  on axis-aligned geometry the watertight test's t is up to ~1e-3 relative below the entry);
+- an edge function that comes out exactly zero is recomputed with its sign exact, in float32
+  without x64 (:func:`edge_exact`: power-of-two prescaling and Dekker's error-free products),
+  so a ray through a shared edge or vertex is decided consistently by all triangles around it;
+- a hit at t = -0.0 is reported as +0.0, so ties at t = 0 (rays starting on a surface) give the
+  same bits whatever order a traversal meets the tied triangles in.
 """
 
 from __future__ import annotations
@@ -117,6 +127,99 @@ def _edge(ax, ay, bx, by, zero):
     return rounded(ax * by, zero) - rounded(ay * bx, zero)
 
 
+class _Format(NamedTuple):
+    digits: int  # p: significand bits, the implicit one included
+    mant: int  # stored significand bits
+    bias: int
+    exp_mask: int
+    uint: object
+    sigma: float  # Veltkamp's splitting constant 2^ceil(p/2) + 1
+    tiny: float  # below this a product's rounding error may not be representable (FTZ)
+
+
+_FORMATS = {
+    np.dtype(np.float32): _Format(24, 23, 127, 0xFF, jnp.uint32, 2.0 ** 12 + 1, 2.0 ** -75),
+    np.dtype(np.float64): _Format(53, 52, 1023, 0x7FF, jnp.uint64, 2.0 ** 27 + 1, 2.0 ** -913),
+}
+
+
+def _format(dtype) -> _Format:
+    return _FORMATS[np.dtype(dtype)]
+
+
+def _split(a, zero):
+    """Veltkamp's splitting: a = hi + lo exactly, each with at most ceil(p/2) significant bits
+    (|a| well inside the range: sigma * a must not overflow). Every intermediate goes through
+    :func:`rounded`: an FMA or a reassociation anywhere here would break the split."""
+    f = _format(a.dtype)
+    c = rounded(jnp.asarray(f.sigma, a.dtype) * a, zero)
+    big = rounded(c - a, zero)
+    hi = rounded(c - big, zero)
+    return hi, a - hi
+
+
+def two_product(a, b, zero):
+    """Error-free product (Dekker 1971): ``(p, e)`` with ``p = fl(a * b)`` and ``p + e = a * b``
+    exactly, in the working precision and without FMA. Exact when |a|, |b| < 4 and |p| is 0 or at
+    least the format's ``tiny`` (2^-75 in float32: then every partial product and ``e`` are normal
+    numbers, so flush-to-zero, which XLA's CPU backend uses, cannot bite)."""
+    r = lambda x: rounded(x, zero)  # noqa: E731
+    p = r(a * b)
+    ah, al = _split(a, zero)
+    bh, bl = _split(b, zero)
+    e = ((r(ah * bh) - p) + r(ah * bl) + r(al * bh)) + r(al * bl)
+    return p, e
+
+
+def _pow2(m, zero):
+    """Powers of two ``(down, up)`` for magnitudes m >= 0: ``m * down`` lies in [1, 2) for a normal m,
+    and ``up = 1 / down`` (both clamped to normal numbers: for m = 0 or subnormal, down = 2^bias)."""
+    f = _format(m.dtype)
+    shift = jnp.asarray(f.mant, f.uint)
+    e = (jax.lax.bitcast_convert_type(m, f.uint) >> shift) & jnp.asarray(f.exp_mask, f.uint)
+    e = e.astype(jnp.int32)
+    down_e = jnp.clip(2 * f.bias - e, 1, 2 * f.bias)
+    up_e = jnp.clip(2 * f.bias - down_e, 1, 2 * f.bias)
+    down = jax.lax.bitcast_convert_type(down_e.astype(f.uint) << shift, m.dtype)
+    up = jax.lax.bitcast_convert_type(up_e.astype(f.uint) << shift, m.dtype)
+    return down, up
+
+
+def edge_exact(ax, ay, bx, by, zero):
+    """``ax * by - ay * bx`` with its sign exact, in the working precision (float32 without x64).
+
+    The x pair (ax, bx) and the y pair (ay, by) are each scaled by a power of two that brings the
+    larger magnitude to [1, 2) (exact, and the sign of the determinant does not change); then
+    ``p1 + e1 = ax * by`` and ``p2 + e2 = ay * bx`` exactly (:func:`two_product`). If p1 != p2,
+    p1 - p2 has the exact sign (rounding is monotone: fl(x) > fl(y) implies x > y); if p1 == p2,
+    the determinant is exactly e1 - e2, whose rounding keeps its sign. The result is scaled back
+    (so it is the determinant to within rounding).
+
+    It is +-0 where exactness is not guaranteed: p1 == p2 with a nonzero factor whose scaled
+    product is below the format's ``tiny`` (coordinates spread over more than ~70 binades), or a
+    difference or scaled-back value below the normal range (flushed to zero). Zero is the
+    conservative answer of the watertight test (the ray counts as on the edge), never a wrong
+    sign: the sign of the result is the exact sign or zero, always.
+
+    Args: arrays of one float dtype, broadcasting; ``zero`` as for :func:`rounded`.
+    """
+    r = lambda x: rounded(x, zero)  # noqa: E731
+    f = _format(ax.dtype)
+    down_x, up_x = _pow2(jnp.maximum(jnp.abs(ax), jnp.abs(bx)), zero)
+    down_y, up_y = _pow2(jnp.maximum(jnp.abs(ay), jnp.abs(by)), zero)
+    axs, bxs = r(ax * down_x), r(bx * down_x)
+    ays, bys = r(ay * down_y), r(by * down_y)
+    p1, e1 = two_product(axs, bys, zero)
+    p2, e2 = two_product(ays, bxs, zero)
+    val = jnp.where(p1 == p2, e1 - e2, p1 - p2)
+    tiny = jnp.asarray(f.tiny, ax.dtype)
+    ok1 = (ax == 0) | (by == 0) | (jnp.abs(p1) >= tiny)
+    ok2 = (ay == 0) | (bx == 0) | (jnp.abs(p2) >= tiny)
+    up_hi, up_lo = jnp.maximum(up_x, up_y), jnp.minimum(up_x, up_y)
+    out = r(r(val * up_hi) * up_lo)
+    return jnp.where((p1 != p2) | (ok1 & ok2), out, jnp.zeros_like(out))
+
+
 def _cross(a, b, zero):
     r = lambda x: rounded(x, zero)  # noqa: E731
     return jnp.stack([r(a[..., 1] * b[..., 2]) - r(a[..., 2] * b[..., 1]),
@@ -132,11 +235,21 @@ def _dot(a, b, zero):
 def triangles_watertight(ray: Ray, tri):
     """Watertight ray-triangle test (Woop, Benthin, Wald, JCGT 2013) against tri [K, 3, 3].
 
-    Returns (t, u, v) [K] each, t = +inf where there is no hit in [tmin, tmax]. Barycentrics
+    Returns (t, u, v) [K] each, t = +inf where there is no hit in [tmin, tmax] (t as
+    :func:`_finish` leaves it: clamped to the triangle's box entry, +0.0 for zero). Barycentrics
     follow Embree: hit point = (1-u-v) v0 + u v1 + v v2. A triangle whose edge functions all
-    vanish (det = 0: degenerate or seen edge-on) is never hit. An edge function that is
-    exactly zero is recomputed in float64 when x64 is enabled, so edges shared by two
-    triangles are decided consistently."""
+    vanish (det = 0: degenerate or seen edge-on) is never hit.
+
+    An edge function that is exactly zero is recomputed with its exact sign: in float64 when the
+    triangles are float32 and x64 is enabled (the products of two float32 numbers are exact in
+    float64), otherwise in the working precision by :func:`edge_exact`. Every nonzero edge
+    function already has the exact sign of the determinant of the sheared float vertices
+    (rounding is monotone, and flushing to zero gives zero, not a wrong sign), so after the
+    fallback every sign is exact: the inside test is that of the sheared float vertices in exact
+    arithmetic. Two triangles sharing an edge compute its edge function from the same two sheared
+    vertices with opposite signs (or both zero), so the sheared mesh has no cracks, and a ray
+    exactly through a shared edge or vertex hits every triangle around it whose edge functions
+    vanish there (double hits, never a miss)."""
     dt = tri.dtype
     rel = tri - ray.org  # [K, 3 vertices, 3 axes]
     az_ = rel[:, :, ray.kz]
@@ -155,18 +268,22 @@ def triangles_watertight(ray: Ray, tri):
         U = jnp.where(zero, _edge(a64[:, C], b64[:, C], a64[:, B], b64[:, B], z64).astype(dt), U)
         V = jnp.where(zero, _edge(a64[:, A], b64[:, A], a64[:, C], b64[:, C], z64).astype(dt), V)
         W = jnp.where(zero, _edge(a64[:, B], b64[:, B], a64[:, A], b64[:, A], z64).astype(dt), W)
+    else:
+        U = jnp.where(U == 0, edge_exact(ax_[:, C], ay_[:, C], ax_[:, B], ay_[:, B], z), U)
+        V = jnp.where(V == 0, edge_exact(ax_[:, A], ay_[:, A], ax_[:, C], ay_[:, C], z), V)
+        W = jnp.where(W == 0, edge_exact(ax_[:, B], ay_[:, B], ax_[:, A], ay_[:, A], z), W)
     inside = ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
     det = U + V + W
     zs = ray.sz * az_
     T = (rounded(U * zs[:, A], z) + rounded(V * zs[:, B], z)) + rounded(W * zs[:, C], z)
     rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
     t = T * rcp
-    ok = inside & (det != 0) & (t >= ray.tmin) & (t <= ray.tmax)
-    return jnp.where(ok, t, jnp.inf), V * rcp, W * rcp
+    return _finish(ray, tri, t, inside & (det != 0)), V * rcp, W * rcp
 
 
 def triangles_moller_trumbore(ray: Ray, tri):
-    """Moller-Trumbore (1997): fast, not watertight (rays through shared edges can slip)."""
+    """Moller-Trumbore (1997): fast, not watertight (rays through shared edges can slip).
+    Returns (t, u, v) [K] as :func:`triangles_watertight` does."""
     v0, v1, v2 = tri[:, 0], tri[:, 1], tri[:, 2]
     z = ray.zero
     e1 = v1 - v0
@@ -179,11 +296,46 @@ def triangles_moller_trumbore(ray: Ray, tri):
     q = _cross(s, e1, z)
     v = _dot(ray.dir, q, z) * rcp
     t = _dot(e2, q, z) * rcp
-    ok = (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= ray.tmin) & (t <= ray.tmax)
-    return jnp.where(ok, t, jnp.inf), u, v
+    return _finish(ray, tri, t, (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1)), u, v
+
+
+def clamp_to_entry(ray: Ray, tri, t):
+    """Hit distances t [K] raised to at least the entry distance of each triangle's bounding box,
+    computed exactly as :func:`box_entry` computes it (a non-finite t is returned as it is).
+
+    Why: the traversals cull a child whose entry distance exceeds ``cull_bound(best t)``. In exact
+    arithmetic a hit inside a box is never before the box's entry, but the computed t of a
+    triangle lying on a box face (or grazed near a far vertex) can be below the computed entry
+    by far more than ``cull_bound``'s slack (measured on box.STL: up to 1e-3 relative, about
+    3000 times the slack). After the clamp, for every box B that bounds the triangle, the computed
+    entry of B is <= the clamped t: B's lower corner is <= the triangle's in every coordinate, so
+    fl(lo_B - org) <= fl(min_i v_i - org) = min_i fl(v_i - org) (rounding is monotone), and the
+    product with 1/d and the maximum over the axes keep the order (for +-inf reciprocals too,
+    reading NaN as -inf as :func:`box_entry` does). Hence a child holding the best hit is never
+    culled by it, on any re-descent. The clamp also moves t toward the exact distance (the exact
+    hit is never before the exact entry), by at most the triangle test's own error."""
+    rel = tri - ray.org  # [K, 3 vertices, 3 axes], the same roundings as the box test's
+    neg = jnp.signbit(ray.dir)
+    near = jnp.where(neg, jnp.max(rel, axis=1), jnp.min(rel, axis=1))
+    tn = near * ray.inv
+    tn = jnp.where(jnp.isnan(tn), -jnp.inf, tn)
+    return jnp.where(jnp.isfinite(t), jnp.maximum(t, jnp.max(tn, axis=-1)), t)
+
+
+def _finish(ray: Ray, tri, t, hit):
+    """What both triangle tests do last: t of the hits (``hit`` [K]) clamped to the triangles' box
+    entries (:func:`clamp_to_entry`), the interval [tmin, tmax] applied to the clamped t (a NaN t
+    never passes), -0.0 read as +0.0; +inf for everything else."""
+    t = clamp_to_entry(ray, tri, t)
+    ok = hit & (t >= ray.tmin) & (t <= ray.tmax)
+    t = jnp.where(t == 0, jnp.zeros_like(t), t)
+    return jnp.where(ok, t, jnp.inf)
 
 
 def triangles(ray: Ray, tri, intersector: str):
+    """The triangle test every traversal and the brute force use: (t, u, v) [K] each for tri
+    [K, 3, 3], t = +inf where there is no hit in [tmin, tmax] (``intersector``: "watertight" or
+    "moller-trumbore"; both end in :func:`_finish`)."""
     if intersector == WATERTIGHT:
         return triangles_watertight(ray, tri)
     if intersector == MOLLER_TRUMBORE:

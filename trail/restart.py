@@ -55,8 +55,10 @@ def trace(bvh: BVH, ray: intersect.Ray, *, capacity: int, cull: str, intersector
     sentinel = lay.sentinel
     words = bvh.trail_words if words is None else words
     dt = ray.org.dtype
-    with_dist = cull == "distance"
-    st0 = short_stack.empty(capacity, k, with_last=cull != "parent", with_dist=with_dist, dtype=dt)
+    is_parent = visit.choice(cull, "parent", CULLS)
+    is_dist = visit.choice(cull, "distance", CULLS)
+    with_dist = is_dist is not False
+    st0 = short_stack.empty(capacity, k, with_last=is_parent is not True, with_dist=with_dist, dtype=dt)
     q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
     valid = ray.tmax >= ray.tmin
     zero = jnp.asarray(0, jnp.int32)
@@ -85,17 +87,14 @@ def trace(bvh: BVH, ray: intersect.Ray, *, capacity: int, cull: str, intersector
         enter_ref, _ = visit.child_at(v, first)
         trail_down = jnp.where(left == 1, rt.set(trail, lay, level, sentinel), trail)
         if capacity > 0:
-            if cull == "parent":
-                n_push = jnp.where(descend & (left >= 2), 1, 0)
+            # cull="parent": push the node itself once; otherwise the other children, far to near
+            n_push = jnp.where(is_parent, jnp.where(descend & (left >= 2), 1, 0),
+                               jnp.where(descend, left - 1, 0))
 
-                def entry(e):
-                    return jnp.broadcast_to(cur, e.shape), jnp.zeros(e.shape, bool), None
-            else:
-                n_push = jnp.where(descend, left - 1, 0)
-
-                def entry(e):
-                    ref, dist = visit.child_at(v, v.m - 1 - e)
-                    return ref, e == 0, dist
+            def entry(e):
+                ref, dist = visit.child_at(v, v.m - 1 - e)
+                return (jnp.where(is_parent, cur, ref), (e == 0) & ~jnp.asarray(is_parent),
+                        dist if with_dist else None)
 
             pushed = short_stack.push_many(st, n_push, entry, k)
         else:
@@ -106,14 +105,13 @@ def trace(bvh: BVH, ray: intersect.Ray, *, capacity: int, cull: str, intersector
         trail_up, p, found = rt.pop(trail, lay, level - 1)
         has = (st.size > 0) & found
         top_ref, top_last, top_dist = short_stack.peek(st)
-        if cull != "parent":
-            trail_up = jnp.where(has & top_last, rt.set(trail_up, lay, p, sentinel), trail_up)
+        trail_up = jnp.where(has & top_last, rt.set(trail_up, lay, p, sentinel), trail_up)
         if with_dist and capacity > 0:
-            skip = has & (top_dist > intersect.cull_bound(visit.limit(ray, q, query), ray.zero))
+            skip = is_dist & has & (top_dist > intersect.cull_bound(visit.limit(ray, q, query), ray.zero))
         else:
             skip = jnp.asarray(False)
         restart = found & ~has
-        pop_level = p if cull == "parent" else p + 1
+        pop_level = jnp.where(is_parent, p, p + 1)  # a parent entry is re-intersected on its level
         pop_mode = jnp.where(~found, DONE, jnp.where(skip, POP, VISIT))
         pop_cur = jnp.where(has, top_ref, visit.ROOT)
         pop_level = jnp.where(has, pop_level, 0)

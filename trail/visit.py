@@ -79,15 +79,26 @@ def visit_leaf(bvh: BVH, ray, ref, q: Query, t_limit, active, intersector: str, 
     return Query(best, n_hits), count
 
 
-def limit(ray, q: Query, query: str):
+def choice(setting, value: str, options):
+    """Whether a configuration ``setting`` equals ``value``. A setting is a string (static: a
+    Python bool, the other branches are never traced) or a traced int32 index into ``options``
+    (the harness: one compiled program serves every option)."""
+    if isinstance(setting, str):
+        return setting == value
+    return setting == options.index(value)
+
+
+def limit(ray, q: Query, query):
     """The far end of the interval still searched: shrinks with the best hit for CLOSEST only."""
-    if query == CLOSEST:
-        return jnp.minimum(q.best.t, ray.tmax)
-    return ray.tmax
+    closest = choice(query, CLOSEST, QUERIES)
+    if closest is False:
+        return ray.tmax
+    shrunk = jnp.minimum(q.best.t, ray.tmax)
+    return shrunk if closest is True else jnp.where(closest, shrunk, ray.tmax)
 
 
-def finished_early(q: Query, query: str):
-    return (q.best.t < jnp.inf) if query == ANY else jnp.asarray(False)
+def finished_early(q: Query, query):
+    return choice(query, ANY, QUERIES) & (q.best.t < jnp.inf)
 
 
 class Stats(NamedTuple):

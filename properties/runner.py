@@ -1,0 +1,141 @@
+"""`trail check`: run every theorem for a budget and report what was covered.
+
+Each theorem is run by Hypothesis in batches until its share of the budget (``--examples N``
+examples, or ``--minutes M`` of wall time split evenly) is spent; a progress bar per theorem
+shows examples, failures and coverage. The closing table gives, per theorem, the examples run,
+the distinct widths, stack sizes and tree shapes covered, and the failures. A failure is printed
+as the shrunk reproduction (tree, rays, k and both answers, pasteable into a test) and, when
+the fuzz package is present, written as a repro file. Exit status 0 only when nothing failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+import traceback
+
+from hypothesis import HealthCheck, Phase, given, seed, settings
+
+from . import strategies as S
+from . import theorems as T
+
+ALL = {**{n: (f, "tree") for n, f in T.THEOREMS.items()},
+       **{n: (f, "mesh") for n, f in T.MESH_THEOREMS.items()}}
+
+
+@dataclasses.dataclass
+class Tally:
+    name: str
+    examples: int = 0
+    widths: set = dataclasses.field(default_factory=set)
+    ks: set = dataclasses.field(default_factory=set)
+    shapes: set = dataclasses.field(default_factory=set)
+    failures: list = dataclasses.field(default_factory=list)
+    seconds: float = 0.0
+
+
+def _bar(t: Tally, done: float, width: int = 24) -> str:
+    full = int(width * min(done, 1.0))
+    return (f"\r{t.name:32s} [{'#' * full}{'.' * (width - full)}] {t.examples:6d} ex "
+            f"N:{len(t.widths):2d} k:{len(t.ks):2d} shapes:{len(t.shapes)} fail:{len(t.failures)}")
+
+
+def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch: int = 25,
+                start_seed: int = 0, out=sys.stdout, repro_dir=None) -> Tally:
+    fn, kind = ALL[name]
+    tally = Tally(name)
+    strategy = S.cases() if kind == "tree" else S.mesh_cases()
+    t0 = time.time()
+    failing = {}
+
+    def body(case):
+        tally.examples += 1
+        tally.widths.add(case.width)
+        tally.ks.add(case.k)
+        tally.shapes.add(getattr(case, "shape", None) or f"mesh:{case.mesh}")
+        try:
+            fn(case)
+        except AssertionError:
+            failing["case"] = case
+            raise
+
+    round_ = 0
+    while True:
+        left = None if examples is None else examples - tally.examples
+        if (left is not None and left <= 0) or (seconds is not None and time.time() - t0 >= seconds):
+            break
+        n = batch if left is None else min(batch, left)
+        test = settings(max_examples=n, deadline=None, database=None, derandomize=False,
+                        suppress_health_check=list(HealthCheck),
+                        phases=[Phase.generate, Phase.shrink])(given(strategy)(body))
+        test = seed(start_seed * 1_000_003 + round_)(test)
+        round_ += 1
+        try:
+            test()
+        except AssertionError as e:
+            tally.failures.append(str(e))
+            case = failing.get("case")
+            if case is not None and repro_dir is not None:
+                path = _save_repro(case, name, str(e), repro_dir)
+                if path:
+                    tally.failures[-1] += f"\n(repro written to {path})"
+            break  # one shrunk failure per theorem is what a user acts on
+        except Exception:  # an error in the harness itself is a failure too
+            tally.failures.append(traceback.format_exc())
+            break
+        finally:
+            done = (tally.examples / examples) if examples else ((time.time() - t0) / seconds)
+            out.write(_bar(tally, done))
+            out.flush()
+    tally.seconds = time.time() - t0
+    out.write(_bar(tally, 1.0) + f"  {tally.seconds:6.1f}s\n")
+    return tally
+
+
+def _save_repro(case, name, message, repro_dir):
+    try:
+        from fuzz import repro
+    except ImportError:
+        return None
+    try:
+        return repro.save_failure(case, name, message, repro_dir)
+    except Exception:  # writing a repro must never hide the failure itself
+        return None
+
+
+def table(tallies) -> str:
+    rows = [("property", "examples", "widths", "k values", "shapes", "failures", "seconds")]
+    for t in tallies:
+        rows.append((t.name, str(t.examples), str(len(t.widths)), str(len(t.ks)), str(len(t.shapes)),
+                     str(len(t.failures)), f"{t.seconds:.0f}"))
+    w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    line = lambda r: "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
+    return "\n".join([line(rows[0]), "  ".join("-" * x for x in w)] + [line(r) for r in rows[1:]])
+
+
+def add_arguments(p: argparse.ArgumentParser):
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--examples", type=int, default=None, help="examples per property (default 100)")
+    budget.add_argument("--minutes", type=float, default=None, help="wall-clock budget for all properties")
+    p.add_argument("--property", action="append", choices=sorted(ALL), help="run only these (repeatable)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (runs are reproducible per seed)")
+    p.add_argument("--repro-dir", default="fuzz/found", help="where failing cases are written")
+
+
+def run_from_args(args) -> int:
+    names = args.property or list(ALL)
+    examples = args.examples if args.examples is not None or args.minutes is not None else 100
+    seconds = None if args.minutes is None else args.minutes * 60 / len(names)
+    print(f"trail check: {len(names)} properties, "
+          + (f"{examples} examples each" if seconds is None else f"{args.minutes} minutes in all"))
+    tallies = [run_theorem(n, examples=examples if seconds is None else None, seconds=seconds,
+                           start_seed=args.seed, repro_dir=args.repro_dir) for n in names]
+    for t in tallies:
+        for f in t.failures:
+            print(f"\nFAILED {t.name}:\n{f}")
+    print("\n" + table(tallies))
+    failed = sum(len(t.failures) for t in tallies)
+    print(f"\n{sum(t.examples for t in tallies)} examples, {failed} failures")
+    return 1 if failed else 0

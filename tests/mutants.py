@@ -1,0 +1,97 @@
+"""Deliberately wrong traversals: each plants one classic fault by replacing one kernel function.
+The property suite must catch every one of them (tests/test_mutants.py). They live here, in the
+tests, never in the library."""
+
+from __future__ import annotations
+
+import contextlib
+
+import jax.numpy as jnp
+
+from trail import intersect, order, restart_trail, short_stack, visit
+from trail.bvh import EMPTY
+
+
+@contextlib.contextmanager
+def patched(module, name, replacement):
+    original = getattr(module, name)
+    setattr(module, name, replacement(original))
+    try:
+        yield
+    finally:
+        setattr(module, name, original)
+
+
+def no_last_child_bit():
+    """A popped entry never carries its last-child bit."""
+    def make(orig):
+        def peek(st):
+            ref, _, dist = orig(st)
+            return ref, jnp.asarray(False), dist
+        return peek
+    return patched(short_stack, "peek", make)
+
+
+def wrong_level_on_pop():
+    """The pop increments the counter one level too high (it searches from the grandparent)."""
+    return patched(restart_trail, "pop", lambda orig: lambda trail, lay, below: orig(trail, lay, below - 1))
+
+
+def overflow_drops_newest():
+    """A push onto a full short stack discards the new entries instead of the oldest ones."""
+    def make(orig):
+        def push_many(st, n_push, entry, k):
+            return orig(st, jnp.minimum(n_push, jnp.maximum(k - st.size, 0)), entry, k)
+        return push_many
+    return patched(short_stack, "push_many", make)
+
+
+def strict_cull():
+    """The cull test uses t_entry < bound instead of <=: children whose entry distance equals
+    the (inflated) best hit are dropped."""
+    def make(orig):
+        def box_entry(ray, lo, hi, t_best):
+            t_entry, hit = orig(ray, lo, hi, t_best)
+            return t_entry, hit & (t_entry < intersect.cull_bound(t_best, ray.zero))
+        return box_entry
+    return patched(intersect, "box_entry", make)
+
+
+def no_slot_tiebreak():
+    """Children are sorted by entry distance only: equal distances get equal ranks."""
+    def make(orig):
+        def ranks(t_entry, hit):
+            before = t_entry[None, :] < t_entry[:, None]
+            return jnp.sum(before & hit[None, :], axis=1).astype(jnp.int32), jnp.sum(hit).astype(jnp.int32)
+        return ranks
+    return patched(order, "ranks", make)
+
+
+def empty_slot_hit_by_axis_rays():
+    """An EMPTY slot counts as hit for rays with a zero direction component."""
+    def make(orig):
+        def visit_node(bvh, ray, node, t_limit):
+            v = orig(bvh, ray, node, t_limit)
+            extra = (bvh.kind[node] == EMPTY) & jnp.any(ray.dir == 0)
+            hit = v.hit | extra
+            rank, m = order.ranks(jnp.where(extra, 0.0, v.t_entry).astype(v.t_entry.dtype), hit)
+            return v._replace(hit=hit, rank=rank, m=m)
+        return visit_node
+    return patched(visit, "visit_node", make)
+
+
+def sentinel_read_as_last_child():
+    """The flaw of ALGORITHM.md: every counter at N-1 is read as 'the last child is in
+    progress', also the one a pop has just incremented to N-1."""
+    return patched(restart_trail, "deeper_zero", lambda orig: lambda trail, lay, level: jnp.asarray(False))
+
+
+MUTANTS = {
+    "no_last_child_bit": no_last_child_bit,
+    "wrong_level_on_pop": wrong_level_on_pop,
+    "overflow_drops_newest": overflow_drops_newest,
+    "strict_cull": strict_cull,
+    "no_slot_tiebreak": no_slot_tiebreak,
+    "empty_slot_hit_by_axis_rays": empty_slot_hit_by_axis_rays,
+    "sentinel_read_as_last_child": sentinel_read_as_last_child,
+}

@@ -1,0 +1,56 @@
+"""The suite has teeth: every deliberately wrong traversal in tests/mutants.py is caught by at
+least one theorem within a bounded number of generated examples."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+from hypothesis import Phase, given, settings
+
+from mutants import MUTANTS
+from properties import strategies as S
+from properties import theorems as T
+from trail import harness
+
+BUDGET = 200  # examples per theorem before a mutant counts as surviving
+ORDER = ("closest_hit_bit_identical", "no_leaf_twice_and_visit_sets", "terminates_within_bound",
+         "enough_stack_means_no_restart", "fixed_interval_same_visits")
+
+
+# the theorem tried first for each mutant (the one that caught it when this test was written);
+# the others are tried after it, so a mutant counts as surviving only if every theorem misses it
+FIRST = {"no_last_child_bit": "no_leaf_twice_and_visit_sets",
+         "sentinel_read_as_last_child": "no_leaf_twice_and_visit_sets"}
+
+
+def hunt(mutant: str):
+    """(theorem, examples until the first failure) for the first theorem that catches it."""
+    first = FIRST.get(mutant, ORDER[0])
+    for name in (first,) + tuple(n for n in ORDER if n != first):
+        seen = [0]
+
+        @settings(max_examples=BUDGET, phases=[Phase.generate], derandomize=True, database=None,
+                  report_multiple_bugs=False)
+        @given(S.cases(max_nodes=12))
+        def check(case):
+            seen[0] += 1
+            T.THEOREMS[name](case)
+
+        with harness.compiled_as(mutant), MUTANTS[mutant]():
+            try:
+                check()
+            except AssertionError:
+                return name, seen[0]
+    return None, None
+
+
+@pytest.mark.parametrize("mutant", sorted(MUTANTS))
+def test_mutant_is_caught(mutant):
+    theorem, examples = hunt(mutant)
+    report = os.environ.get("TRAIL_MUTANT_REPORT")
+    if report:
+        with open(report, "a") as f:
+            f.write(json.dumps({"mutant": mutant, "theorem": theorem, "examples": examples}) + "\n")
+    assert theorem is not None, f"mutant {mutant} survived {BUDGET} examples of every theorem"

@@ -1,0 +1,53 @@
+"""The theorems of ALGORITHM.md, checked by Hypothesis over random widths, trees, stack sizes,
+geometry and rays (see properties.theorems for each statement and its preconditions)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+
+from properties import strategies as S
+from properties import theorems as T
+
+
+@pytest.mark.parametrize("name", sorted(T.THEOREMS))
+def test_theorem(name):
+    theorem = T.THEOREMS[name]
+
+    @given(S.cases())
+    def check(case):
+        theorem(case)
+
+    check()
+
+
+def test_strategy_arguments_are_validated():
+    with pytest.raises(ValueError, match="min_width=1 is below"):
+        S.widths(min_width=1)
+    with pytest.raises(ValueError, match="min_size=5 is larger than max_size=2"):
+        S.stack_sizes(min_size=5, max_size=2)
+    with pytest.raises(ValueError, match="max_size=33 is above"):
+        S.stack_sizes(max_size=33)
+
+
+def test_theorem_agrees_with_embree():
+    @given(S.mesh_cases())
+    def check(case):
+        T.agrees_with_embree(case)
+
+    check()
+
+
+def test_classify_disagreements():
+    tri = {0: np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1]], np.float32),
+           1: np.array([[0, 0, 2], [1, 0, 2], [0, 1, 2]], np.float32),
+           2: np.array([[0, 0, 1], [0, 1, 1], [1, 0, 1]], np.float32)}  # prim 0 again, other winding
+    o, d = np.array([0.2, 0.2, 0.0]), np.array([0.0, 0.0, 1.0])
+    assert T.classify(o, d, tri.__getitem__, 1.0, 0, 1.0, 0) == "agree"
+    assert T.classify(o, d, tri.__getitem__, 1.0, 0, 2.0, 1) == "mismatch"
+    assert T.classify(o, d, tri.__getitem__, 1.0, 0, 1.0, 2) == "tie"
+    assert T.classify(o, d, tri.__getitem__, 1.0, 0, 1.0, 1) == "mismatch"  # t must be prim 1's
+    edge = np.array([0.5, 0.0, 0.0])  # on the edge v0-v1 of both
+    assert T.classify(edge, d, tri.__getitem__, 1.0, 0, 2.0, 1) == "graze"
+    assert T.classify(o, d, tri.__getitem__, 1.0, 0, np.inf, -1) == "mismatch"

@@ -86,11 +86,13 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
             tally.failures.append(traceback.format_exc())
             break
         finally:
-            done = (tally.examples / examples) if examples else ((time.time() - t0) / seconds)
-            out.write(_bar(tally, done))
-            out.flush()
+            if out.isatty():  # a live bar on a terminal; one line per property in a log
+                done = (tally.examples / examples) if examples else ((time.time() - t0) / seconds)
+                out.write(_bar(tally, done))
+                out.flush()
     tally.seconds = time.time() - t0
-    out.write(_bar(tally, 1.0) + f"  {tally.seconds:6.1f}s\n")
+    out.write(_bar(tally, 1.0).lstrip("\r") if not out.isatty() else _bar(tally, 1.0))
+    out.write(f"  {tally.seconds:6.1f}s\n")
     return tally
 
 

@@ -30,20 +30,26 @@ def hunt(mutant: str):
     first = FIRST.get(mutant, ORDER[0])
     for name in (first,) + tuple(n for n in ORDER if n != first):
         seen = [0]
-
-        @settings(max_examples=BUDGET, phases=[Phase.generate], derandomize=True, database=None,
-                  report_multiple_bugs=False)
-        @given(S.cases(max_nodes=12))
-        def check(case):
-            seen[0] += 1
-            T.THEOREMS[name](case)
-
+        check = _checker(name, seen, BUDGET)
         with harness.compiled_as(mutant), MUTANTS[mutant]():
             try:
                 check()
             except AssertionError:
+                # control: the real traversal passes the very examples that caught the mutant
+                _checker(name, [0], seen[0])()
                 return name, seen[0]
     return None, None
+
+
+def _checker(name, seen, budget):
+    @settings(max_examples=budget, phases=[Phase.generate], derandomize=True, database=None,
+              report_multiple_bugs=False, deadline=None)
+    @given(S.cases(max_nodes=12))
+    def check(case):
+        seen[0] += 1
+        T.THEOREMS[name](case)
+
+    return check
 
 
 @pytest.mark.parametrize("mutant", sorted(MUTANTS))

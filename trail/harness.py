@@ -119,7 +119,7 @@ def trace(bvh: BVH, origins, directions, *, algorithm: str, width: int | None = 
               jnp.asarray(n, jnp.int32), jnp.asarray(k, jnp.int32),
               jnp.asarray(CULLS.index(cull), jnp.int32), jnp.asarray(visit.QUERIES.index(query), jnp.int32),
               algorithm=algorithm, intersector=intersector, record=record,
-              variant=(_VARIANT[0] if variant is None else variant) if algorithm == "restart" else "",
+              variant=_VARIANT[0] if variant is None else variant,
               depth=_depth_bucket(bvh))
     tr = jax.tree_util.tree_map(lambda x: np.asarray(x)[:r], tr)
     best = tr.query.best
@@ -135,10 +135,10 @@ _VARIANT = [""]
 
 @contextlib.contextmanager
 def compiled_as(label: str):
-    """Compile (and cache) R(k) in this block under ``label``: for tests that plant a fault in
-    the restart-trail traversal by monkeypatching a kernel function, so the real kernel's
-    compile is neither reused for the fault nor evicted by it. F and brute force keep their
-    real compiles: they are the references the faulty R(k) is judged against."""
+    """Compile (and cache) every traversal in this block under ``label``: for tests that plant
+    a fault by monkeypatching a kernel function, so the real kernels' compiles are neither
+    reused for the fault nor poisoned by it (a fault in shared code such as the box test is in
+    F too; brute force, which shares only the triangle test, still tells)."""
     old = _VARIANT[0]
     _VARIANT[0] = label
     try:

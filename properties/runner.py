@@ -101,8 +101,17 @@ def _save_repro(case, name, message, repro_dir):
         from fuzz import repro
     except ImportError:
         return None
+    if name not in T.THEOREMS:  # repro files hold generated trees (mesh cases print their rays)
+        return None
     try:
-        return repro.save_failure(case, name, message, repro_dir)
+        import pathlib
+        import time as _t
+
+        folder = pathlib.Path(repro_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{name}-{_t.strftime('%Y%m%d-%H%M%S')}.json"
+        return repro.save(case, name, repro.capture(case, name), path, note="trail check failure",
+                          error=message, expect="fail")
     except Exception:  # writing a repro must never hide the failure itself
         return None
 

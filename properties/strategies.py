@@ -307,14 +307,16 @@ class Case:
 
 @st.composite
 def cases(draw, *, width=None, k=None, max_nodes: Optional[int] = None,
-          max_leaf: Optional[int] = None, max_rays: Optional[int] = None, loose: Optional[bool] = None,
+          max_leaf: Optional[int] = None, max_depth: Optional[int] = None,
+          max_rays: Optional[int] = None, loose: Optional[bool] = None,
           geometry: Optional[str] = None, allow_invalid: bool = True):
     """A :class:`Case`: width and k drawn jointly with the tree (default strategies
-    :func:`widths` and :func:`stack_sizes`; pass ints or strategies to fix them), boxes tight or
+    :func:`widths` and :func:`stack_sizes`; pass ints or strategies to fix them; ``max_depth``
+    caps the depth of chains, default the trail's limit), boxes tight or
     (``loose``) inflated by random per-slot slack, so that siblings overlap or nest loosely."""
     n = draw(widths() if width is None else (st.just(width) if isinstance(width, int) else width))
     kk = draw(stack_sizes() if k is None else (st.just(k) if isinstance(k, int) else k))
-    tree, shape, p = draw(tree_shapes(n, max_nodes=max_nodes, max_leaf=max_leaf))
+    tree, shape, p = draw(tree_shapes(n, max_nodes=max_nodes, max_leaf=max_leaf, max_depth_=max_depth))
     tris, kind = draw(triangle_sets(p, geometry=geometry))
     if draw(st.booleans()):  # spatially coherent leaves: sort triangles along an axis
         ax = draw(st.integers(0, 2))

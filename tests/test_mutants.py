@@ -44,7 +44,7 @@ def hunt(mutant: str):
 def _checker(name, seen, budget):
     @settings(max_examples=budget, phases=[Phase.generate], derandomize=True, database=None,
               report_multiple_bugs=False, deadline=None)
-    @given(S.cases(max_nodes=12))
+    @given(S.cases(max_nodes=12, max_depth=12))  # small trees: one size class, few compiles
     def check(case):
         seen[0] += 1
         T.THEOREMS[name](case)

@@ -31,13 +31,16 @@ def hunt(mutant: str):
     for name in (first,) + tuple(n for n in ORDER if n != first):
         seen = [0]
         check = _checker(name, seen, BUDGET)
+        caught = False
         with harness.compiled_as(mutant), MUTANTS[mutant]():
             try:
                 check()
             except AssertionError:
-                # control: the real traversal passes the very examples that caught the mutant
-                _checker(name, [0], seen[0])()
-                return name, seen[0]
+                caught = True
+        if caught:
+            # control: the real traversal passes the very examples that caught the mutant
+            _checker(name, [0], seen[0])()
+            return name, seen[0]
     return None, None
 
 

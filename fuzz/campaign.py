@@ -53,21 +53,71 @@ __all__ = ["Campaign", "Failure", "Observer", "Target", "check", "run_campaign",
 _OBSERVER: Optional["Observer"] = None
 
 
+def _k_band(k: int) -> str:
+    return str(k) if k < 4 else "4-7" if k < 8 else "8-15" if k < 16 else "16-32"
+
+
+def behaviours(case, results) -> list:
+    """Labels for what the traversals did on ``case`` (from the results the theorem computed
+    anyway): the case's width, k band, shape and geometry, and whether R(k) restarted, filled
+    its short stack, overflowed the visit record, hit or missed. The traversal runs compiled,
+    out of sight of Python coverage; :func:`hypothesis.event` makes these behaviours visible
+    to HypoFuzz's coverage guidance (as virtual branches) and to Hypothesis's statistics."""
+    from trail.harness import RECORD
+
+    out = [f"width={int(case.width)}", f"k={_k_band(int(case.k))}",
+           f"shape={str(case.shape).split('/')[0]}", f"geometry={case.geometry}"]
+    seen = set()
+    for call, r in results:
+        st = r.stats
+        if call.get("algorithm") == "restart":
+            if (st.restarts > 0).any():
+                seen.add("R restarted")
+            if (st.restarts >= 8).any():
+                seen.add("R restarted 8+ times")
+            if (st.max_stack >= int(call.get("k", 0))).any() and (st.restarts > 0).any():
+                seen.add("R short stack full")
+        if (r.n_leaves > RECORD).any():
+            seen.add("visit record overflow")
+        if call.get("algorithm") == "brute":
+            seen.add("a ray hit" if (r.prim >= 0).any() else "every ray missed")
+    return out + sorted(seen)
+
+
 def check(name: str, case):
-    """Run the theorem ``name`` on ``case`` (what every fuzz target does), reporting the
-    example to the campaign's observer when one is installed (a no-op under pytest/HypoFuzz)."""
+    """Run the theorem ``name`` on ``case`` (what every fuzz target does): report its
+    :func:`behaviours` as Hypothesis events, and the example to the campaign's observer when
+    one is installed (none under pytest or HypoFuzz)."""
+    import hypothesis
+
     from properties.theorems import THEOREMS
+    from trail import harness
 
     obs = _OBSERVER
+    results = []
+    inner = harness.trace
+
+    def recording(bvh, origins, directions, **kw):
+        r = inner(bvh, origins, directions, **kw)
+        results.append((kw, r))
+        return r
+
+    harness.trace = recording
     t0 = time.perf_counter()
     try:
         out = THEOREMS[name](case)
     except Exception as e:
         if obs is not None:
-            obs.failed(name, case, e, time.perf_counter() - t0)
+            obs.failed(name, case, e, time.perf_counter() - t0, behaviours(case, results))
         raise
+    finally:
+        harness.trace = inner
+    labels = behaviours(case, results)
+    if hypothesis.currently_in_test_context():
+        for label in labels:
+            hypothesis.event(label)
     if obs is not None:
-        obs.passed(name, case, out, time.perf_counter() - t0)
+        obs.passed(name, case, out, time.perf_counter() - t0, labels)
     return out
 
 
@@ -83,15 +133,31 @@ class Observer:
         self.failing = collections.Counter()  # target -> failing examples (incl. shrinking)
         self.seconds = collections.Counter()  # target -> seconds inside rounds
         self.judged = collections.Counter()  # target -> rays judged (theorem return values)
-        self.coverage = {f: collections.Counter() for f in ("width", "k", "shape", "geometry", "rays")}
+        self.coverage = {f: collections.Counter()
+                         for f in ("width", "k", "shape", "geometry", "rays", "behaviour")}
         self.target = None
+        self._mark = time.perf_counter()
         self.failures = {}  # signature -> (case, exception), last one wins (the shrunk one)
         self.on_change = on_change
         self.every = every
         self._last = 0.0
 
-    def _count(self, case):
+    def start(self, target: str):
+        """A round of ``target`` begins: time from now on is its time."""
+        self.target = target
+        self._mark = time.perf_counter()
+
+    def stop(self):
+        """The round ends: book the time since the last example."""
+        if self.target is not None:
+            self.seconds[self.target] += time.perf_counter() - self._mark
+            self._mark = time.perf_counter()
+
+    def _count(self, case, labels=()):
         t = self.target
+        now = time.perf_counter()
+        self.seconds[t] += now - self._mark  # generation and Hypothesis's own work included
+        self._mark = now
         self.examples[t] += 1
         cov = self.coverage
         cov["width"][int(case.width)] += 1
@@ -100,20 +166,23 @@ class Observer:
         cov["geometry"][str(case.geometry)] += 1
         for kind in case.ray_kinds:
             cov["rays"][_short(kind)] += 1
+        for label in labels:
+            if not label.startswith(("width=", "k=", "shape=", "geometry=")):
+                cov["behaviour"][label] += 1
         now = time.perf_counter()
         if self.on_change is not None and now - self._last > self.every:
             self._last = now
             self.on_change(self)
 
-    def passed(self, name, case, out, seconds):
-        self._count(case)
+    def passed(self, name, case, out, seconds, labels=()):
+        self._count(case, labels)
         if isinstance(out, dict) and "judged" in out:
             self.judged[self.target] += int(out["judged"])
 
-    def failed(self, name, case, exc, seconds):
+    def failed(self, name, case, exc, seconds, labels=()):
         from .repro import failure_signature
 
-        self._count(case)
+        self._count(case, labels)
         self.failing[self.target] += 1
         self.failures[(self.target, failure_signature(exc))] = (case, exc)
 
@@ -258,12 +327,11 @@ def run_round(target: Target, *, examples: int, seed: int, database, out_dir, ob
                  suppress_health_check=list(HealthCheck), phases=phases, print_blob=False,
                  verbosity=Verbosity.quiet, report_multiple_bugs=True, derandomize=False)
     test = hypothesis.seed(seed)(s(given(case=strat)(_fresh(inner))))
-    observer.target = target.name
+    observer.start(target.name)
     before = dict(observer.failures)
     old_limit = engine.MAX_SHRINKING_SECONDS
     if shrink_seconds is not None:
         engine.MAX_SHRINKING_SECONDS = shrink_seconds  # Hypothesis has no public knob for this
-    t0 = time.perf_counter()
     error = None
     try:
         test()
@@ -271,7 +339,7 @@ def run_round(target: Target, *, examples: int, seed: int, database, out_dir, ob
         error = e
     finally:
         engine.MAX_SHRINKING_SECONDS = old_limit
-        observer.seconds[target.name] += time.perf_counter() - t0
+        observer.stop()
     if error is None:
         return []
     out = []
@@ -286,7 +354,9 @@ def run_round(target: Target, *, examples: int, seed: int, database, out_dir, ob
         msg = str(exc).split("\nwidth=")[0][:300]
         out.append(Failure(target.name, target.property, sig, str(path), new, msg,
                            nodes=_nodes_of(case), triangles=len(case.triangles), rays=len(case.origins)))
-    if not seen:  # the strategy itself failed, or Hypothesis gave up: no case to write
+    if not seen and isinstance(error, hypothesis.errors.Unsatisfiable):
+        return []  # every example was rejected (a mutation broke the depth limit): nothing found
+    if not seen:  # the strategy itself failed: no case to write
         out.append(Failure(target.name, target.property, f"{type(error).__name__} outside the property",
                            None, True, str(error)[:300]))
     return out
@@ -467,6 +537,7 @@ def render(tot: dict, tlist: list, failures: list, *, elapsed: float, total: Opt
     lines.append(f"shapes    {_hist(cov['shape'])}")
     lines.append(f"geometry  {_hist(cov['geometry'])}")
     lines.append(f"rays      {_hist(cov['rays'])}")
+    lines.append(f"behaviour {_hist(cov['behaviour'])}  (examples)")
     if failures:
         lines.append(f"failures: {len(failures)}")
         for f in failures:

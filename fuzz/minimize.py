@@ -165,10 +165,9 @@ def _sizes(state: _State):
 # --------------------------------------------------------------------------------- cases
 
 def _to_case(state: _State, hold, *, check=False, cache=None):
-    from properties.strategies import Case
     from trail.topology import from_topology
 
-    from .mutate import in_size_class
+    from .mutate import in_size_class, mesh_case_class
 
     key = (id(state.tree), id(state.triangles), state.width)
     if cache is not None and key in cache:  # same tree and triangles: only rays or k changed
@@ -182,10 +181,12 @@ def _to_case(state: _State, hold, *, check=False, cache=None):
             if len(cache) > 8:
                 cache.clear()
             cache[key] = (state.tree, state.triangles, tree, tris, slack, bvh)  # refs keep ids alive
-    return Case(width=state.width, k=state.k, tree=tree, triangles=tris, slack=slack,
-                shape=state.shape, geometry=state.geometry, origins=state.origins,
-                directions=state.directions, tmin=state.tmin, tmax=state.tmax,
-                ray_kinds=state.kinds, bvh=bvh)
+    # a compact describe() for big candidates: the theorems put it in every assertion message
+    return mesh_case_class()(width=state.width, k=state.k, tree=tree, triangles=tris, slack=slack,
+                             shape=state.shape, geometry=state.geometry, origins=state.origins,
+                             directions=state.directions, tmin=state.tmin, tmax=state.tmax,
+                             ray_kinds=state.kinds, bvh=bvh,
+                             recipe=f"<a minimizer candidate: {len(tris)} triangles>")
 
 
 def _from_case(case) -> _State:

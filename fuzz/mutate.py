@@ -31,6 +31,7 @@ share one set of compiled traversals instead of one per power of two.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 from typing import Optional, Sequence
 
@@ -77,6 +78,80 @@ def base(name: str, width: int):
 @functools.lru_cache(maxsize=24)
 def _base_padded(name: str, width: int):
     return in_size_class(base(name, width)[2])
+
+
+@functools.lru_cache(maxsize=24)
+def _base_layout(name: str, width: int):
+    """For the base BVH: the (node, slot) of every used slot in trail.topology's pre-order
+    (the rows of a slack array), and the nodes grouped by level, deepest first."""
+    from trail.bvh import NODE
+
+    bvh = base(name, width)[2]
+    kind, index = np.asarray(bvh.kind), np.asarray(bvh.index)
+    order, levels = [], {}
+    stack = [(0, 0, 0)]  # (node, next slot, level)
+    levels.setdefault(0, []).append(0)
+    while stack:
+        node, s, level = stack.pop()
+        while s < width and kind[node, s] == 0:
+            s += 1
+        if s == width:
+            continue
+        order.append((node, s))
+        stack.append((node, s + 1, level))
+        if kind[node, s] == NODE:
+            c = int(index[node, s])
+            levels.setdefault(level + 1, []).append(c)
+            stack.append((c, 0, level + 1))
+    pos = np.asarray(order, np.int64).reshape(-1, 2)
+    by_level = [np.asarray(levels[lv], np.int64) for lv in sorted(levels, reverse=True)]
+    return pos, by_level
+
+
+def _regrow(name: str, width: int, slack):
+    """``from_topology(tree, triangles, width=width, slack=slack)`` of the unmutated base tree,
+    vectorized: the same float64 unions of the same float32 vertices and child boxes, the
+    same margins, the same outward rounding, so the same bits (tests/test_fuzz.py checks)."""
+    import dataclasses as dc
+
+    from trail.build import round_outward
+    from trail.bvh import LEAF, NODE, on_device
+
+    bvh = base(name, width)[2]
+    a = bvh.to_numpy()
+    kind, index, count = a["kind"], a["index"], a["count"]
+    pos, by_level = _base_layout(name, width)
+    margin = np.zeros(kind.shape + (2, 3))
+    margin[pos[:, 0], pos[:, 1]] = np.asarray(slack, np.float64).reshape(-1, 2, 3)
+    lo = np.full(kind.shape + (3,), np.inf)
+    hi = np.full(kind.shape + (3,), -np.inf)
+    v = a["tri"].astype(np.float64)  # rows in leaf (pre-)order, each leaf contiguous
+    vlo, vhi = v.min(axis=1), v.max(axis=1)  # per triangle
+    leaf = kind == LEAF
+    first, cnt = index[leaf], count[leaf]
+    order = np.argsort(first, kind="stable")
+    fs, cs = first[order], cnt[order]
+    if not (fs.size and fs[0] == 0 and (fs[1:] == (fs + cs)[:-1]).all() and fs[-1] + cs[-1] == len(v)):
+        from trail.topology import from_topology  # pragma: no cover - not a base layout
+
+        tree, tris, _ = base(name, width)
+        return from_topology(tree, tris, width=width, slack=slack, check=False)
+    lo_leaf, hi_leaf = np.empty((len(fs), 3)), np.empty((len(fs), 3))
+    lo_leaf[order] = np.minimum.reduceat(vlo, fs, axis=0)
+    hi_leaf[order] = np.maximum.reduceat(vhi, fs, axis=0)
+    lo[leaf] = lo_leaf - margin[leaf][:, 0]
+    hi[leaf] = hi_leaf + margin[leaf][:, 1]
+    for nodes in by_level:  # deepest first: children are finished before their parents
+        sub = kind[nodes] == NODE
+        if not sub.any():
+            continue
+        rows, slots = np.nonzero(sub)
+        parent = nodes[rows]
+        child = index[parent, slots]
+        lo[parent, slots] = lo[child].min(axis=1) - margin[parent, slots, 0]
+        hi[parent, slots] = hi[child].max(axis=1) + margin[parent, slots, 1]
+    lo32, hi32 = round_outward(lo, hi, np.float32)
+    return on_device(dc.replace(bvh, lo=lo32, hi=hi32))
 
 
 def is_small(bvh) -> bool:
@@ -231,6 +306,53 @@ def mutated_tree(name: str, width: int, *, crop=(), ops=(), seed: int = 0):
     return tree, tris, done
 
 
+# --------------------------------------------------------------------------------- cases
+
+def _mesh_case_class():
+    from properties.strategies import Case
+
+    @dataclasses.dataclass(repr=False, eq=False)
+    class MeshCase(Case):
+        """A :class:`~properties.strategies.Case` that remembers how it was made, and prints
+        that recipe instead of 16k triangles (Hypothesis prints the falsifying example, the
+        theorems put ``describe()`` into every assertion message)."""
+
+        recipe: str = ""
+
+        def _repr_pretty_(self, p, cycle):  # Hypothesis's and IPython's pretty printers
+            p.text(repr(self))
+
+        def __repr__(self):
+            return (f"MeshCase({self.recipe}, k={self.k}, {len(self.triangles)} triangles, "
+                    f"{len(self.origins)} rays)")
+
+        def describe(self) -> str:
+            if len(self.triangles) <= 64:
+                return super().describe()
+            np.set_printoptions(floatmode="unique", threshold=10**6)
+            try:
+                return (f"width={self.width}, k={self.k}, shape={self.shape!r}, geometry={self.geometry!r}\n"
+                        f"tree, triangles = {self.recipe}[:2]  ({len(self.triangles)} triangles)\n"
+                        f"slack = {'0.0' if np.ndim(self.slack) == 0 else 'per-slot array'}\n"
+                        f"origins = np.array({self.origins.tolist()!r}, np.float32)\n"
+                        f"directions = np.array({self.directions.tolist()!r}, np.float32)\n"
+                        f"tmin = np.array({self.tmin.tolist()!r}, np.float32)\n"
+                        f"tmax = np.array({self.tmax.tolist()!r}, np.float32)\n"
+                        f"ray kinds: {self.ray_kinds} (save the case with fuzz.repro.save for "
+                        "an exact, self-contained repro)")
+            finally:
+                np.set_printoptions()
+
+    return MeshCase
+
+
+@functools.lru_cache(maxsize=None)
+def mesh_case_class():
+    """The Case subclass :func:`mesh_cases` returns (made lazily: importing this module must
+    not import the properties package)."""
+    return _mesh_case_class()
+
+
 # --------------------------------------------------------------------------------- strategy
 
 def _rays(draw, bvh, tris, max_rays, allow_invalid):
@@ -274,7 +396,7 @@ def mesh_cases(draw, meshes: Optional[Sequence[str]] = None, *, widths: Optional
     :func:`properties.strategies.stack_sizes`); ``max_rays`` rays per case; ``max_ops``
     mutations; ``crop`` and ``grow`` enable cropping and box slack; ``size_class`` pads the BVH
     into the shared mesh size class (see the module docstring)."""
-    from properties.strategies import Case, stack_sizes
+    from properties.strategies import stack_sizes
     from trail.topology import depth as tree_depth
     from trail.topology import from_topology, slot_count
 
@@ -288,7 +410,9 @@ def mesh_cases(draw, meshes: Optional[Sequence[str]] = None, *, widths: Optional
     if crop and draw(st.booleans()):
         steps = draw(st.integers(1, max(1, tree_depth(tree0) - 1)))
         path = tuple(draw(st.lists(st.integers(0, 15), min_size=steps, max_size=steps)))
-    ops = tuple(draw(st.lists(st.sampled_from(OPS), max_size=max_ops))) if max_ops else ()
+    ops = ()
+    if max_ops and draw(st.booleans()):
+        ops = tuple(draw(st.lists(st.sampled_from(OPS), min_size=1, max_size=max_ops)))
     seed = draw(st.integers(0, 2**32 - 1)) if ops else 0
     tree, tris, done = mutated_tree(name, width, crop=path, ops=ops, seed=seed)
     slack: object = 0.0
@@ -302,6 +426,9 @@ def mesh_cases(draw, meshes: Optional[Sequence[str]] = None, *, widths: Optional
     if not path and not ops and isinstance(slack, float):
         bvh = base_bvh
         padded = _base_padded(name, width) if size_class else bvh
+    elif not path and not ops:  # boxes grown only: no new topology, recompute the boxes
+        bvh = _regrow(name, width, slack)
+        padded = in_size_class(bvh) if size_class else bvh
     else:
         try:
             bvh = from_topology(tree, tris, width=width, slack=slack, check=False)
@@ -312,6 +439,7 @@ def mesh_cases(draw, meshes: Optional[Sequence[str]] = None, *, widths: Optional
         padded = in_size_class(bvh) if size_class else bvh
     o, d, t0, t1, kinds = _rays(draw, bvh, tris, max_rays, allow_invalid)
     shape = "mesh" + (f"/crop{len(path)}" if path else "") + "".join(f"/{x}" for x in done)
-    return Case(width=width, k=kk, tree=tree, triangles=tris, slack=slack, shape=shape,
-                geometry=name, origins=o, directions=d, tmin=t0, tmax=t1, ray_kinds=kinds,
-                bvh=padded)
+    recipe = f"fuzz.mutate.mutated_tree({name!r}, {width}, crop={path!r}, ops={ops!r}, seed={seed})"
+    return mesh_case_class()(width=width, k=kk, tree=tree, triangles=tris, slack=slack, shape=shape,
+                             geometry=name, origins=o, directions=d, tmin=t0, tmax=t1,
+                             ray_kinds=kinds, bvh=padded, recipe=recipe)

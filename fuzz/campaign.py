@@ -285,13 +285,21 @@ def _size(case) -> tuple:
     return (len(case.origins), len(case.triangles), case.bvh.num_nodes)
 
 
+def _out_folder(out_dir) -> pathlib.Path:
+    """Make the output folder, git-ignored by a .gitignore of its own (found failures and
+    summaries are working files, not sources; cf. .pytest_cache)."""
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ignore = out_dir / ".gitignore"
+    if not ignore.exists():
+        ignore.write_text("# created by trail fuzz\n*\n")
+    return out_dir
+
+
 def _write_repro(out_dir: pathlib.Path, target: Target, case, exc, signature: str, note: str):
     from . import repro
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ignore = out_dir / ".gitignore"
-    if not ignore.exists():  # found failures are working files, not sources (cf. .pytest_cache)
-        ignore.write_text("# created by trail fuzz\n*\n")
+    _out_folder(out_dir)
     path = out_dir / _repro_name(target, signature)
     new = not path.exists()
     if not new:
@@ -670,6 +678,8 @@ def run_campaign(*, minutes: Optional[float] = None, workers: int = 1, propertie
                       settings={k: v for k, v in config.items() if k not in ("strategy",)}
                       | {"database": str(database)})
     if summary_path is not None:
+        if pathlib.Path(summary_path).resolve().parent == pathlib.Path(out_dir).resolve():
+            _out_folder(out_dir)
         pathlib.Path(summary_path).parent.mkdir(parents=True, exist_ok=True)
         pathlib.Path(summary_path).write_text(json.dumps(result.to_json(), indent=1, default=str))
     return result

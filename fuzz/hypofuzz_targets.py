@@ -13,9 +13,10 @@ The database is chosen by the environment, so that every machine of a distribute
 at the same one: ``TRAIL_FUZZ_DATABASE`` (a folder, e.g. on a network file system shared by
 all fuzzing machines; default ``.hypothesis/examples``) or ``TRAIL_FUZZ_REDIS`` (a
 ``redis://host:port/db`` URL; needs ``pip install "hypothesis[redis]"``). The settings profile
-``trail-fuzz`` is loaded by ``fuzz/conftest.py``, that is only when pytest or HypoFuzz collects
-this folder; importing this module (as the campaign does) changes no global setting, and the
-ordinary suite under ``tests/`` never sees the profile.
+``trail-fuzz`` is registered and loaded by ``fuzz/conftest.py``, which pytest (and so HypoFuzz)
+imports before this module whenever it collects this folder: ``@given`` takes its settings when a
+test is defined, so the profile must be loaded first. Importing this module (as the campaign
+does) changes no global setting, and the ordinary suite under ``tests/`` never sees the profile.
 
 Each theorem has two targets: ``test_<theorem>`` on generated cases
 (:func:`properties.strategies.cases`) and ``test_<theorem>_meshes`` on cases mutated from the
@@ -25,9 +26,7 @@ theorem in ``THEOREMS`` has both.
 
 from __future__ import annotations
 
-import os
-
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 
 from fuzz.campaign import check
 from fuzz.mutate import mesh_cases
@@ -35,27 +34,6 @@ from properties.strategies import cases
 
 GENERATED = cases()
 MESHES = mesh_cases()
-
-
-def _database():
-    url = os.environ.get("TRAIL_FUZZ_REDIS")
-    if url:
-        import redis  # noqa: F401 - hypothesis[redis]
-        from hypothesis.extra.redis import RedisExampleDatabase
-
-        return RedisExampleDatabase(redis.Redis.from_url(url))
-    from hypothesis.database import DirectoryBasedExampleDatabase
-
-    return DirectoryBasedExampleDatabase(os.environ.get("TRAIL_FUZZ_DATABASE", ".hypothesis/examples"))
-
-
-def load_profile():
-    """Register and load the ``trail-fuzz`` settings profile (shared database, no deadline:
-    a first call compiles traversals for seconds)."""
-    settings.register_profile("trail-fuzz", database=_database(), deadline=None,
-                              suppress_health_check=list(HealthCheck), max_examples=200)
-    settings.load_profile("trail-fuzz")
-
 
 
 @given(case=GENERATED)

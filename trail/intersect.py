@@ -15,7 +15,7 @@ Rounding is named where it is handled:
   construction, whatever the triangle test's error (the ``2 gamma(3)`` slack alone is not enough:
   on axis-aligned geometry the watertight test's t is up to ~1e-3 relative below the entry);
 - an edge function that comes out exactly zero is recomputed with its sign exact, in float32
-  without x64 (:func:`edge_exact`: power-of-two prescaling and Dekker's error-free products),
+  without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products),
   so a ray through a shared edge or vertex is decided consistently by all triangles around it;
 - a hit at t = -0.0 is reported as +0.0, so ties at t = 0 (rays starting on a surface) give the
   same bits whatever order a traversal meets the tied triangles in.
@@ -57,12 +57,23 @@ class Ray(NamedTuple):
     sz: jax.Array
 
 
+def _order_key(x):
+    """An integer that orders non-NaN floats as their values do, -0 and +0 equal, subnormals
+    included: XLA's CPU backend reads subnormal floats as zero (denormals-are-zero), so a float
+    comparison would call tmin = 1e-45 > tmax = 0 an interval [0, 0]."""
+    it = jnp.int64 if x.dtype == jnp.float64 else jnp.int32
+    i = jax.lax.bitcast_convert_type(x, it)
+    mag = i & jnp.asarray(jnp.iinfo(it).max, it)
+    return jnp.where(i < 0, -mag, mag)
+
+
 def make_ray(org, dir, tmin, tmax) -> Ray:
     """Precompute one ray. A ray with a NaN or inf component, a zero direction, a NaN tmin/tmax
     or tmin > tmax is invalid: its tmax becomes -inf and every test misses."""
     dt = org.dtype
+    tmin, tmax = jnp.asarray(tmin, dt), jnp.asarray(tmax, dt)
     finite = jnp.all(jnp.isfinite(org)) & jnp.all(jnp.isfinite(dir)) & jnp.any(dir != 0)
-    valid = finite & ~jnp.isnan(tmin) & ~jnp.isnan(tmax) & (tmin <= tmax)
+    valid = finite & ~jnp.isnan(tmin) & ~jnp.isnan(tmax) & (_order_key(tmin) <= _order_key(tmax))
     tmax = jnp.where(valid, tmax, -jnp.inf).astype(dt)
     tmin = jnp.where(valid, tmin, jnp.inf).astype(dt)
     safe_dir = jnp.where(valid, dir, jnp.ones_like(dir))
@@ -128,18 +139,13 @@ def _edge(ax, ay, bx, by, zero):
 
 
 class _Format(NamedTuple):
-    digits: int  # p: significand bits, the implicit one included
-    mant: int  # stored significand bits
-    bias: int
-    exp_mask: int
-    uint: object
-    sigma: float  # Veltkamp's splitting constant 2^ceil(p/2) + 1
-    tiny: float  # below this a product's rounding error may not be representable (FTZ)
+    sigma: float  # Veltkamp's splitting constant 2^ceil(p/2) + 1 (p: significand bits)
+    tiny: float  # 2^(emin + 2p + 3): a product at least this large has a normal rounding error
 
 
 _FORMATS = {
-    np.dtype(np.float32): _Format(24, 23, 127, 0xFF, jnp.uint32, 2.0 ** 12 + 1, 2.0 ** -75),
-    np.dtype(np.float64): _Format(53, 52, 1023, 0x7FF, jnp.uint64, 2.0 ** 27 + 1, 2.0 ** -913),
+    np.dtype(np.float32): _Format(2.0 ** 12 + 1, 2.0 ** -75),
+    np.dtype(np.float64): _Format(2.0 ** 27 + 1, 2.0 ** -913),
 }
 
 
@@ -148,76 +154,94 @@ def _format(dtype) -> _Format:
 
 
 def _split(a, zero):
-    """Veltkamp's splitting: a = hi + lo exactly, each with at most ceil(p/2) significant bits
-    (|a| well inside the range: sigma * a must not overflow). Every intermediate goes through
-    :func:`rounded`: an FMA or a reassociation anywhere here would break the split."""
+    """Veltkamp's splitting: a = hi + lo exactly, hi with at most ceil(p/2) significant bits and
+    |lo| <= ulp(hi) / 2 (|a| well inside the range: sigma * a must not overflow). The product
+    sigma * a goes through :func:`rounded` (contracted into an FMA with the subtraction that
+    follows, it would give 2^ceil(p/2) * a and break the split), and so does c - a (so that no
+    algebraic simplification can fold c - (c - a) into a)."""
     f = _format(a.dtype)
     c = rounded(jnp.asarray(f.sigma, a.dtype) * a, zero)
-    big = rounded(c - a, zero)
-    hi = rounded(c - big, zero)
+    hi = c - rounded(c - a, zero)
     return hi, a - hi
+
+
+class _Parts(NamedTuple):
+    """A number and its Veltkamp halves."""
+
+    s: jax.Array
+    hi: jax.Array
+    lo: jax.Array
+
+
+def _parts(x, zero) -> _Parts:
+    hi, lo = _split(x, zero)
+    return _Parts(x, hi, lo)
+
+
+def _product(a: _Parts, b: _Parts, zero):
+    """Dekker's error-free product of two split numbers: (p, e), p = fl(a.s * b.s), p + e exact.
+    The partial products are exact, so only p needs the rounding barrier."""
+    p = rounded(a.s * b.s, zero)
+    return p, ((a.hi * b.hi - p) + a.hi * b.lo + a.lo * b.hi) + a.lo * b.lo
 
 
 def two_product(a, b, zero):
     """Error-free product (Dekker 1971): ``(p, e)`` with ``p = fl(a * b)`` and ``p + e = a * b``
-    exactly, in the working precision and without FMA. Exact when |a|, |b| < 4 and |p| is 0 or at
-    least the format's ``tiny`` (2^-75 in float32: then every partial product and ``e`` are normal
-    numbers, so flush-to-zero, which XLA's CPU backend uses, cannot bite)."""
-    r = lambda x: rounded(x, zero)  # noqa: E731
-    p = r(a * b)
-    ah, al = _split(a, zero)
-    bh, bl = _split(b, zero)
-    e = ((r(ah * bh) - p) + r(ah * bl) + r(al * bh)) + r(al * bl)
-    return p, e
+    exactly, in the working precision and without FMA. Exact when |p| is 0 or at least the
+    format's ``tiny`` (2^-75 in float32: then every partial product and ``e`` are normal numbers,
+    so flush-to-zero, which XLA's CPU backend uses, cannot bite) and |a|, |b| < 2^115 (float32;
+    so that Veltkamp's sigma * a does not overflow)."""
+    return _product(_parts(a, zero), _parts(b, zero), zero)
 
 
-def _pow2(m, zero):
-    """Powers of two ``(down, up)`` for magnitudes m >= 0: ``m * down`` lies in [1, 2) for a normal m,
-    and ``up = 1 / down`` (both clamped to normal numbers: for m = 0 or subnormal, down = 2^bias)."""
-    f = _format(m.dtype)
-    shift = jnp.asarray(f.mant, f.uint)
-    e = (jax.lax.bitcast_convert_type(m, f.uint) >> shift) & jnp.asarray(f.exp_mask, f.uint)
-    e = e.astype(jnp.int32)
-    down_e = jnp.clip(2 * f.bias - e, 1, 2 * f.bias)
-    up_e = jnp.clip(2 * f.bias - down_e, 1, 2 * f.bias)
-    down = jax.lax.bitcast_convert_type(down_e.astype(f.uint) << shift, m.dtype)
-    up = jax.lax.bitcast_convert_type(up_e.astype(f.uint) << shift, m.dtype)
-    return down, up
+def edges_exact(x, y, zero):
+    """The three watertight edge functions of sheared vertices A, B, C with exact signs, in the
+    working precision (float32 without x64): x, y [..., 3] (vertex A, B, C in the last axis) give
+    (U, V, W), each [...], U = x_C y_B - y_C x_B, V = x_A y_C - y_A x_C, W = x_B y_A - y_B x_A.
+
+    Each coordinate is split once (Veltkamp) and every product is made error-free (Dekker 1971):
+    ``p1 + e1 = x_i y_j``, ``p2 + e2 = y_i x_j`` exactly. If p1 != p2, p1 - p2 has the exact sign
+    (rounding, flush-to-zero included, is monotone: fl(a) > fl(b) implies a > b); if p1 == p2, the
+    determinant is exactly e1 - e2, and its rounding keeps the sign. The two triangles sharing an
+    edge compute exactly opposite values for it.
+
+    Range. Exact when the two products of an edge differ in float, or are equal and at least the
+    format's ``tiny`` in magnitude (2^-75 ~ 2.6e-23 in float32: sheared coordinates, i.e. distances
+    from the ray, above ~5e-12 when of similar size; a scene scaled by 1e-6 is well inside), and
+    no coordinate exceeds 2^115. Outside, the result is +-0 (also where a difference or the
+    determinant itself is below float32's normal range, 2^-126: XLA's CPU backend flushes
+    subnormals to zero; and for two products that are both exactly 0, where 0 is exact). Zero
+    is the conservative answer of the watertight test (the ray counts as on the edge), never a
+    wrong sign: the sign of the result is the exact sign or zero, always. (A power-of-two
+    prescaling per triangle would stretch the range to tiny scenes; measured on XLA CPU it doubled
+    the fallback's cost, for scales where float32's main path itself is already breaking down.)
+    """
+    f = _format(x.dtype)
+    # explicit slices: XLA's CPU backend is far slower with reductions or rolls over this axis
+    px = [_parts(x[..., k], zero) for k in range(3)]
+    py = [_parts(y[..., k], zero) for k in range(3)]
+    tiny = jnp.asarray(f.tiny, x.dtype)
+
+    def det(i, j):
+        p1, e1 = _product(px[i], py[j], zero)
+        p2, e2 = _product(py[i], px[j], zero)
+        # p1 == p2: the determinant is e1 - e2, exact if |p1| = |p2| >= tiny (for p1 = p2 = 0 the
+        # products may have been flushed: answer 0); p1 != p2: its sign is exact anyway
+        val = jnp.where(p1 == p2, e1 - e2, p1 - p2)
+        exact = ((p1 != p2) | (jnp.abs(p1) >= tiny)) & ~jnp.isnan(val)  # NaN: a split overflowed
+        return jnp.where(exact, val, jnp.zeros_like(val))
+
+    A, B, C = 0, 1, 2
+    return det(C, B), det(A, C), det(B, A)
 
 
 def edge_exact(ax, ay, bx, by, zero):
-    """``ax * by - ay * bx`` with its sign exact, in the working precision (float32 without x64).
-
-    The x pair (ax, bx) and the y pair (ay, by) are each scaled by a power of two that brings the
-    larger magnitude to [1, 2) (exact, and the sign of the determinant does not change); then
-    ``p1 + e1 = ax * by`` and ``p2 + e2 = ay * bx`` exactly (:func:`two_product`). If p1 != p2,
-    p1 - p2 has the exact sign (rounding is monotone: fl(x) > fl(y) implies x > y); if p1 == p2,
-    the determinant is exactly e1 - e2, whose rounding keeps its sign. The result is scaled back
-    (so it is the determinant to within rounding).
-
-    It is +-0 where exactness is not guaranteed: p1 == p2 with a nonzero factor whose scaled
-    product is below the format's ``tiny`` (coordinates spread over more than ~70 binades), or a
-    difference or scaled-back value below the normal range (flushed to zero). Zero is the
-    conservative answer of the watertight test (the ray counts as on the edge), never a wrong
-    sign: the sign of the result is the exact sign or zero, always.
-
-    Args: arrays of one float dtype, broadcasting; ``zero`` as for :func:`rounded`.
-    """
-    r = lambda x: rounded(x, zero)  # noqa: E731
-    f = _format(ax.dtype)
-    down_x, up_x = _pow2(jnp.maximum(jnp.abs(ax), jnp.abs(bx)), zero)
-    down_y, up_y = _pow2(jnp.maximum(jnp.abs(ay), jnp.abs(by)), zero)
-    axs, bxs = r(ax * down_x), r(bx * down_x)
-    ays, bys = r(ay * down_y), r(by * down_y)
-    p1, e1 = two_product(axs, bys, zero)
-    p2, e2 = two_product(ays, bxs, zero)
-    val = jnp.where(p1 == p2, e1 - e2, p1 - p2)
-    tiny = jnp.asarray(f.tiny, ax.dtype)
-    ok1 = (ax == 0) | (by == 0) | (jnp.abs(p1) >= tiny)
-    ok2 = (ay == 0) | (bx == 0) | (jnp.abs(p2) >= tiny)
-    up_hi, up_lo = jnp.maximum(up_x, up_y), jnp.minimum(up_x, up_y)
-    out = r(r(val * up_hi) * up_lo)
-    return jnp.where((p1 != p2) | (ok1 & ok2), out, jnp.zeros_like(out))
+    """``ax * by - ay * bx`` with its sign exact (or zero where that cannot be guaranteed): edge
+    W of :func:`edges_exact` on the triangle (a, b, origin), negated; the same arithmetic as the
+    triangle test's. Arrays of one float dtype, same shape."""
+    x = jnp.stack([ax, bx, jnp.zeros_like(ax)], axis=-1)
+    y = jnp.stack([ay, by, jnp.zeros_like(ay)], axis=-1)
+    return -edges_exact(x, y, zero)[2]
 
 
 def _cross(a, b, zero):
@@ -242,7 +266,7 @@ def triangles_watertight(ray: Ray, tri):
 
     An edge function that is exactly zero is recomputed with its exact sign: in float64 when the
     triangles are float32 and x64 is enabled (the products of two float32 numbers are exact in
-    float64), otherwise in the working precision by :func:`edge_exact`. Every nonzero edge
+    float64), otherwise in the working precision by :func:`edges_exact`. Every nonzero edge
     function already has the exact sign of the determinant of the sheared float vertices
     (rounding is monotone, and flushing to zero gives zero, not a wrong sign), so after the
     fallback every sign is exact: the inside test is that of the sheared float vertices in exact
@@ -269,9 +293,8 @@ def triangles_watertight(ray: Ray, tri):
         V = jnp.where(zero, _edge(a64[:, A], b64[:, A], a64[:, C], b64[:, C], z64).astype(dt), V)
         W = jnp.where(zero, _edge(a64[:, B], b64[:, B], a64[:, A], b64[:, A], z64).astype(dt), W)
     else:
-        U = jnp.where(U == 0, edge_exact(ax_[:, C], ay_[:, C], ax_[:, B], ay_[:, B], z), U)
-        V = jnp.where(V == 0, edge_exact(ax_[:, A], ay_[:, A], ax_[:, C], ay_[:, C], z), V)
-        W = jnp.where(W == 0, edge_exact(ax_[:, B], ay_[:, B], ax_[:, A], ay_[:, A], z), W)
+        Ue, Ve, We = edges_exact(ax_, ay_, z)
+        U, V, W = (jnp.where(E == 0, Ex, E) for E, Ex in ((U, Ue), (V, Ve), (W, We)))
     inside = ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
     det = U + V + W
     zs = ray.sz * az_
@@ -315,11 +338,13 @@ def clamp_to_entry(ray: Ray, tri, t):
     culled by it, on any re-descent. The clamp also moves t toward the exact distance (the exact
     hit is never before the exact entry), by at most the triangle test's own error."""
     rel = tri - ray.org  # [K, 3 vertices, 3 axes], the same roundings as the box test's
-    neg = jnp.signbit(ray.dir)
-    near = jnp.where(neg, jnp.max(rel, axis=1), jnp.min(rel, axis=1))
-    tn = near * ray.inv
+    a, b, c = rel[:, 0], rel[:, 1], rel[:, 2]  # explicit slices: reductions over an axis of 3
+    lo = jnp.minimum(jnp.minimum(a, b), c)     # are slow on XLA's CPU backend
+    hi = jnp.maximum(jnp.maximum(a, b), c)
+    tn = jnp.where(jnp.signbit(ray.dir), hi, lo) * ray.inv
     tn = jnp.where(jnp.isnan(tn), -jnp.inf, tn)
-    return jnp.where(jnp.isfinite(t), jnp.maximum(t, jnp.max(tn, axis=-1)), t)
+    entry = jnp.maximum(jnp.maximum(tn[:, 0], tn[:, 1]), tn[:, 2])
+    return jnp.where(jnp.isfinite(t), jnp.maximum(t, entry), t)
 
 
 def _finish(ray: Ray, tri, t, hit):

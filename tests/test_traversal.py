@@ -144,6 +144,35 @@ def test_no_leaf_twice_and_subset_of_full_stack(width, k):
         assert idx == sorted(idx), f"ray {i}: R({k})'s leaf order is not a subsequence of F's"
 
 
+POOL_CALLS = {
+    "F": lambda b, o, d, **kw: trail.closest_hit_full_stack(b, o, d, stats=True, **kw),
+    "F+cull": lambda b, o, d, **kw: trail.closest_hit_full_stack(b, o, d, cull=True, stats=True, **kw),
+    "R(0)": lambda b, o, d, **kw: trail.closest_hit(b, o, d, stack_size=0, stats=True, record=8, **kw),
+    "R(5)+distance": lambda b, o, d, **kw: trail.closest_hit(b, o, d, stack_size=5, cull="distance",
+                                                              stats=True, **kw),
+    "any R(1)": lambda b, o, d, **kw: trail.any_hit(b, o, d, stack_size=1, stats=True, **kw),
+    "all R(2)": lambda b, o, d, **kw: trail.all_hits(b, o, d, stack_size=2, stats=True, **kw),
+}
+
+
+@pytest.mark.parametrize("call", sorted(POOL_CALLS))
+def test_persistent_lanes_give_the_same_bits_and_counts_as_lockstep(call):
+    """trail.lanes.run_pool (lanes refilled as rays finish) against vmap in lockstep (lanes=0):
+    the same step function, so every output must be equal: hits, n_hits, per-ray stats and visit
+    records. Invalid rays (done before their first step) are mixed in."""
+    o, d = ray_set("bunny")
+    o = o.copy()
+    o[::97] = np.nan
+    bvh = bvh_of("bunny", 4)
+    fn = POOL_CALLS[call]
+    a, b = fn(bvh, o, d, lanes=0), fn(bvh, o, d, lanes=48)
+    assert_same_hit(a, b, f"{call}: pool vs lockstep")
+    for x, y in zip(jax.tree_util.tree_leaves((a.stats, a.record, a.n_hits)),
+                    jax.tree_util.tree_leaves((b.stats, b.record, b.n_hits))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert int(np.asarray(a.stats.steps)[::97].max()) == 0
+
+
 def test_embree_agrees_on_camera_rays():
     from trail.oracle import Embree
 
@@ -284,6 +313,8 @@ BAD_CALLS = [
     ("tmax-shape", lambda b, o, d: trail.closest_hit(b, o, d, tmax=np.ones(3)), "tmax must be"),
     ("record", lambda b, o, d: trail.closest_hit(b, o, d, record=-2), "record=-2"),
     ("not-a-bvh", lambda b, o, d: trail.closest_hit(np.zeros(3), o, d), "must be a trail.BVH"),
+    ("lanes-neg", lambda b, o, d: trail.closest_hit(b, o, d, lanes=-1), "lanes=-1"),
+    ("lanes-float", lambda b, o, d: trail.closest_hit(b, o, d, lanes=8.0), "lanes=8.0"),
 ]
 
 

@@ -20,10 +20,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import brute, full_stack, intersect, restart, visit
+from . import lanes as lanes_
 from .bvh import BVH
 from .intersect import INTERSECTORS, WATERTIGHT
 from .restart import CULLS, MAX_STACK
 from .visit import ALL, ANY, CLOSEST, QUERIES, Record, Stats
+
+
+DEFAULT_LANES = 1024
+"""Rays in flight per call (``lanes=None``): a call over more rays runs them through this many
+persistent lanes (:func:`trail.lanes.run_pool`); ``lanes=0`` runs all rays of a call in lockstep.
+Chosen with ``trail bench --lanes`` (see the README); results are the same bits either way."""
 
 
 class Hit(NamedTuple):
@@ -93,23 +100,29 @@ def _check_record(record):
 
 
 @functools.partial(jax.jit, static_argnames=("algorithm", "k", "cull", "intersector", "query",
-                                             "stats", "record"))
-def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, stats, record):
+                                             "stats", "record", "lanes"))
+def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, stats, record, lanes):
     lead = o.shape[:-1]
     flat = [x.reshape(-1, 3) for x in (o, d)] + [x.reshape(-1) for x in (tmin, tmax)]
-
-    def one(o1, d1, tmin1, tmax1):
-        ray = intersect.make_ray(o1, d1, tmin1, tmax1)
-        if algorithm == "brute":
+    n = flat[0].shape[0]
+    dt = flat[0].dtype
+    if algorithm == "brute":
+        def one(o1, d1, tmin1, tmax1):
+            ray = intersect.make_ray(o1, d1, tmin1, tmax1)
             return full_stack.Trace(visit.Query(brute.trace(bvh, ray, intersector=intersector),
                                                 jnp.asarray(0, jnp.int32)), None, None)
+        tr = jax.vmap(one)(*flat)
+    else:
         if algorithm == "full":
-            return full_stack.trace(bvh, ray, cull=cull, intersector=intersector, query=query,
-                                    record=record)
-        return restart.trace(bvh, ray, capacity=k, cull=cull, intersector=intersector,
-                             query=query, record=record)
-
-    tr = jax.vmap(one)(*flat)
+            kern = full_stack.kernel(bvh, cull=cull, intersector=intersector, query=query,
+                                     record=record, dtype=dt)
+        else:
+            kern = restart.kernel(bvh, capacity=k, cull=cull, intersector=intersector,
+                                  query=query, record=record, dtype=dt)
+        if lanes == 0 or n <= lanes:
+            tr = jax.vmap(lambda *r: lanes_.run_one(kern, intersect.make_ray(*r)))(*flat)
+        else:
+            tr = lanes_.run_pool(kern, intersect.make_ray, tuple(flat), lanes)
     best = tr.query.best
     miss = best.t == jnp.inf
     res = Hit(
@@ -125,20 +138,29 @@ def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, sta
     return res
 
 
+def _check_lanes(lanes):
+    if lanes is None:
+        return DEFAULT_LANES
+    if isinstance(lanes, bool) or not isinstance(lanes, numbers.Integral) or lanes < 0:
+        raise ValueError(f"lanes={lanes!r} must be None (default), 0 (all rays in lockstep) or a "
+                         "positive number of rays in flight")
+    return int(lanes)
+
+
 def _run(bvh, origins, directions, tmin, tmax, *, algorithm, k=0, cull="none",
-         intersector=WATERTIGHT, query=CLOSEST, stats=False, record=0):
+         intersector=WATERTIGHT, query=CLOSEST, stats=False, record=0, lanes=None):
     _check_bvh(bvh)
     _check_choice("intersector", intersector, INTERSECTORS)
     _check_choice("query", query, QUERIES)
     record = _check_record(record)
     o, d, t0, t1 = _check_rays(bvh, origins, directions, tmin, tmax)
     return _trace(bvh, o, d, t0, t1, algorithm=algorithm, k=k, cull=cull, intersector=intersector,
-                  query=query, stats=bool(stats), record=record)
+                  query=query, stats=bool(stats), record=record, lanes=_check_lanes(lanes))
 
 
 def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None, tmax=None,
                 cull: str = "none", intersector: str = WATERTIGHT, stats: bool = False,
-                record: int = 0) -> Hit:
+                record: int = 0, lanes: Optional[int] = None) -> Hit:
     """Closest hit of each ray with the restart-trail traversal R(k), k = ``stack_size``.
 
     origins, directions: [..., 3] floating arrays (cast to the BVH's dtype); tmin, tmax:
@@ -149,46 +171,47 @@ def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None
     k = _check_stack_size(stack_size)
     _check_choice("cull", cull, CULLS)
     return _run(bvh, origins, directions, tmin, tmax, algorithm="restart", k=k, cull=cull,
-                intersector=intersector, stats=stats, record=record)
+                intersector=intersector, stats=stats, record=record, lanes=lanes)
 
 
 def closest_hit_full_stack(bvh: BVH, origins, directions, *, cull: bool = False, tmin=None,
                            tmax=None, intersector: str = WATERTIGHT, stats: bool = False,
-                           record: int = 0) -> Hit:
+                           record: int = 0, lanes: Optional[int] = None) -> Hit:
     """Closest hit with the reference full-stack traversal F (``cull=True``: F+cull)."""
     if not isinstance(cull, bool):
         raise ValueError(f"cull={cull!r} must be True or False for the full-stack traversal")
     return _run(bvh, origins, directions, tmin, tmax, algorithm="full", cull=cull,
-                intersector=intersector, stats=stats, record=record)
+                intersector=intersector, stats=stats, record=record, lanes=lanes)
 
 
 def any_hit(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tmin=None, tmax=None,
-            intersector: str = WATERTIGHT, stats: bool = False, record: int = 0) -> Hit:
+            intersector: str = WATERTIGHT, stats: bool = False, record: int = 0, lanes: Optional[int] = None) -> Hit:
     """Some hit in [tmin, tmax] per ray (shadow rays): stops at the first leaf with a hit.
     ``stack_size=None`` uses the full-stack traversal F. ``hit.prim >= 0`` means occluded;
     the hit returned is the closest one within the first leaf that has one, so it is the same
     for R(k) and F (they visit leaves in the same order for a fixed interval)."""
     if stack_size is None:
         return _run(bvh, origins, directions, tmin, tmax, algorithm="full", cull=False,
-                    intersector=intersector, query=ANY, stats=stats, record=record)
+                    intersector=intersector, query=ANY, stats=stats, record=record, lanes=lanes)
     k = _check_stack_size(stack_size)
     return _run(bvh, origins, directions, tmin, tmax, algorithm="restart", k=k, cull="none",
-                intersector=intersector, query=ANY, stats=stats, record=record)
+                intersector=intersector, query=ANY, stats=stats, record=record, lanes=lanes)
 
 
 def all_hits(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tmin=None,
-             tmax=None, intersector: str = WATERTIGHT, stats: bool = False, record: int = 0) -> Hit:
+             tmax=None, intersector: str = WATERTIGHT, stats: bool = False, record: int = 0, lanes: Optional[int] = None) -> Hit:
     """Every hit in the fixed interval [tmin, tmax]: ``n_hits`` counts them, t/prim is the
     closest. Nothing shrinks the interval, so R(k) visits exactly F's leaves in F's order."""
     if stack_size is None:
         return _run(bvh, origins, directions, tmin, tmax, algorithm="full", cull=False,
-                    intersector=intersector, query=ALL, stats=stats, record=record)
+                    intersector=intersector, query=ALL, stats=stats, record=record, lanes=lanes)
     k = _check_stack_size(stack_size)
     return _run(bvh, origins, directions, tmin, tmax, algorithm="restart", k=k, cull="none",
-                intersector=intersector, query=ALL, stats=stats, record=record)
+                intersector=intersector, query=ALL, stats=stats, record=record, lanes=lanes)
 
 
 def closest_hit_brute_force(bvh: BVH, origins, directions, *, tmin=None, tmax=None,
                             intersector: str = WATERTIGHT) -> Hit:
     """Every ray against every triangle: the same triangle test and tie-break, no BVH."""
-    return _run(bvh, origins, directions, tmin, tmax, algorithm="brute", intersector=intersector)
+    return _run(bvh, origins, directions, tmin, tmax, algorithm="brute", intersector=intersector,
+                lanes=0)

@@ -34,22 +34,35 @@ def iteration_cap(bvh: BVH) -> int:
     return 2 * bvh.num_nodes * bvh.width + 4
 
 
-def trace(bvh: BVH, ray: intersect.Ray, *, cull, intersector: str, query, record: int) -> Trace:
-    """Trace one ray. ``cull`` is a bool or a traced bool; ``query`` a name of visit.QUERIES or
-    a traced index into it (see :func:`trail.visit.choice`)."""
+def trace(bvh: BVH, ray: intersect.Ray, **config) -> Trace:
+    """Trace one ray to the end; ``config`` as for :func:`kernel`."""
+    from . import lanes
+
+    return lanes.run_one(kernel(bvh, dtype=ray.org.dtype, **config), ray)
+
+
+def kernel(bvh: BVH, *, cull, intersector: str, query, record: int, dtype=jnp.float32):
+    """F as a one-ray :class:`trail.lanes.Kernel`. ``cull`` is a bool or a traced bool;
+    ``query`` a name of visit.QUERIES or a traced index into it (see :func:`trail.visit.choice`);
+    ``dtype`` the rays' float dtype."""
+    from . import lanes
+
     cap_stack = bvh.full_stack_size
     with_dist = cull is not False
-    st0 = short_stack.empty(cap_stack, cap_stack, with_last=False, with_dist=with_dist, dtype=ray.org.dtype)
-    q0 = visit.Query(intersect.no_hit(ray.org.dtype), jnp.asarray(0, jnp.int32))
-    valid = ray.tmax >= ray.tmin
-    state0 = (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), st0, q0,
-              visit.zero_stats(), visit.empty_record(record))
+    dt = jnp.dtype(dtype)
+    st0 = short_stack.empty(cap_stack, cap_stack, with_last=False, with_dist=with_dist, dtype=dt)
+    q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
     cap = iteration_cap(bvh)
 
-    def cond(s):
+    def init(ray):
+        valid = ray.tmax >= ray.tmin
+        return (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), st0, q0,
+                visit.zero_stats(), visit.empty_record(record))
+
+    def running(s):
         return (s[0] != DONE) & (s[4].iterations < cap)
 
-    def body(s):
+    def body(ray, s):
         mode, cur, st, q, stats, rec = s
         lim = visit.limit(ray, q, query)
         is_node = (mode == VISIT) & (cur >= 0)
@@ -80,6 +93,8 @@ def trace(bvh: BVH, ray: intersect.Ray, *, cull, intersector: str, query, record
         new_st = select(descend, pushed, select(empty, st, short_stack.drop_top(st, cap_stack)))
         return new_mode, new_cur, new_st, q, stats, rec
 
-    mode, _, _, q, stats, rec = jax.lax.while_loop(cond, body, state0)
-    stats = stats._replace(exhausted=mode != DONE)
-    return Trace(q, stats, rec)
+    def finish(s):
+        mode, _, _, q, stats, rec = s
+        return Trace(q, stats._replace(exhausted=mode != DONE), rec)
+
+    return lanes.Kernel(init, body, running, finish)

@@ -25,10 +25,9 @@ Stack culling (``cull``):
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
-from . import intersect, short_stack, visit
+from . import intersect, lanes, short_stack, visit
 from . import restart_trail as rt
 from .bvh import BVH
 from .full_stack import DONE, POP, VISIT, Trace, select
@@ -43,33 +42,42 @@ def iteration_cap(bvh: BVH) -> int:
     return (bvh.num_nodes * bvh.width + 2) * (bvh.depth + 3) * 2
 
 
-def trace(bvh: BVH, ray: intersect.Ray, *, capacity: int, cull: str, intersector: str,
-          query: str, record: int, k=None, width=None, words: int | None = None) -> Trace:
-    """Trace one ray. ``capacity`` (static) sizes the short stack's arrays; ``k`` (default
-    capacity) is its logical size and ``width`` (default bvh.width) the trail's N: either may be
-    a traced int32, so that one compiled program serves a whole range of them (the harness
-    runs trees of every width padded into a 16-wide layout). ``words`` overrides the trail's
-    static word count (default: what bvh.depth needs at this width)."""
+def trace(bvh: BVH, ray: intersect.Ray, **config) -> Trace:
+    """Trace one ray to the end (a ``while_loop`` over :func:`kernel`'s step); ``config`` as
+    for :func:`kernel`."""
+    return lanes.run_one(kernel(bvh, dtype=ray.org.dtype, **config), ray)
+
+
+def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, record: int,
+           k=None, width=None, words: int | None = None, dtype=jnp.float32) -> lanes.Kernel:
+    """R(k) as a one-ray :class:`trail.lanes.Kernel`. ``capacity`` (static) sizes the short
+    stack's arrays; ``k`` (default capacity) is its logical size and ``width`` (default
+    bvh.width) the trail's N: either may be a traced int32, so that one compiled program serves
+    a whole range of them (the harness runs trees of every width padded into a 16-wide
+    layout). ``words`` overrides the trail's static word count (default: what bvh.depth needs
+    at this width). ``dtype``: the rays' float dtype."""
     k = capacity if k is None else k
     lay = rt.Layout(bvh.width if width is None else width)
     sentinel = lay.sentinel
     words = bvh.trail_words if words is None else words
-    dt = ray.org.dtype
+    dt = jnp.dtype(dtype)
     is_parent = visit.choice(cull, "parent", CULLS)
     is_dist = visit.choice(cull, "distance", CULLS)
     with_dist = is_dist is not False
     st0 = short_stack.empty(capacity, k, with_last=is_parent is not True, with_dist=with_dist, dtype=dt)
     q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
-    valid = ray.tmax >= ray.tmin
     zero = jnp.asarray(0, jnp.int32)
-    state0 = (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), zero,
-              rt.empty(words), st0, q0, visit.zero_stats(), visit.empty_record(record))
     cap = iteration_cap(bvh)
 
-    def cond(s):
+    def init(ray):
+        valid = ray.tmax >= ray.tmin
+        return (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), zero,
+                rt.empty(words), st0, q0, visit.zero_stats(), visit.empty_record(record))
+
+    def running(s):
         return (s[0] != DONE) & (s[6].iterations < cap)
 
-    def body(s):
+    def body(ray, s):
         mode, cur, level, trail, st, q, stats, rec = s
         lim = visit.limit(ray, q, query)
         is_node = (mode == VISIT) & (cur >= 0)
@@ -127,6 +135,8 @@ def trace(bvh: BVH, ray: intersect.Ray, *, capacity: int, cull: str, intersector
         stats = stats._replace(restarts=stats.restarts + (~descend & restart).astype(jnp.int32))
         return (*new, q, stats, rec)
 
-    mode, *_, q, stats, rec = jax.lax.while_loop(cond, body, state0)
-    stats = stats._replace(exhausted=mode != DONE)
-    return Trace(q, stats, rec)
+    def finish(s):
+        mode, *_, q, stats, rec = s
+        return Trace(q, stats._replace(exhausted=mode != DONE), rec)
+
+    return lanes.Kernel(init, body, running, finish)

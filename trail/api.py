@@ -22,6 +22,7 @@ import numpy as np
 from . import brute, full_stack, intersect, restart, visit
 from . import lanes as lanes_
 from .bvh import BVH
+from .compressed import CompressedBVH
 from .intersect import INTERSECTORS, WATERTIGHT
 from .restart import CULLS, MAX_STACK
 from .visit import ALL, ANY, CLOSEST, QUERIES, Record, Stats
@@ -50,8 +51,9 @@ class Hit(NamedTuple):
 
 
 def _check_bvh(bvh):
-    if not isinstance(bvh, BVH):
-        raise TypeError(f"bvh must be a trail.BVH (from trail.build or trail.from_topology), got {type(bvh).__name__}")
+    if not isinstance(bvh, (BVH, CompressedBVH)):
+        raise TypeError(f"bvh must be a trail.BVH (from trail.build or trail.from_topology) or a "
+                        f"trail.compress(...) of one, got {type(bvh).__name__}")
 
 
 def _check_rays(bvh: BVH, origins, directions, tmin, tmax):
@@ -154,8 +156,11 @@ def _run(bvh, origins, directions, tmin, tmax, *, algorithm, k=0, cull="none",
     _check_choice("query", query, QUERIES)
     record = _check_record(record)
     o, d, t0, t1 = _check_rays(bvh, origins, directions, tmin, tmax)
+    lanes = _check_lanes(lanes)
+    if int(np.prod(o.shape[:-1])) <= lanes:
+        lanes = 0  # one lockstep call either way: one compile, not two
     return _trace(bvh, o, d, t0, t1, algorithm=algorithm, k=k, cull=cull, intersector=intersector,
-                  query=query, stats=bool(stats), record=record, lanes=_check_lanes(lanes))
+                  query=query, stats=bool(stats), record=record, lanes=lanes)
 
 
 def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None, tmax=None,

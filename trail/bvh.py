@@ -94,6 +94,11 @@ class BVH:
         """Entries a full stack can hold at most: N-1 pushed per interior level."""
         return max(1, self.depth * (self.width - 1))
 
+    def boxes(self, node):
+        """(lo, hi) [N, 3] of one node's slots: what the box test reads (the compressed format,
+        :class:`trail.compressed.CompressedBVH`, decodes them here instead)."""
+        return self.lo[node], self.hi[node]
+
     def validate(self) -> "BVH":
         validate(self)
         return self

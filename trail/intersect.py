@@ -81,11 +81,11 @@ def make_ray(org, dir, tmin, tmax) -> Ray:
     kz = jnp.argmax(jnp.abs(safe_dir)).astype(jnp.int32)
     kx = (kz + 1) % 3
     ky = (kx + 1) % 3
-    dz = safe_dir[kz]
+    dz = _axis(safe_dir, kz)
     # keep the winding: swap kx, ky when the dominant component is negative
     kx, ky = jnp.where(dz < 0, ky, kx), jnp.where(dz < 0, kx, ky)
-    sx = safe_dir[kx] / dz
-    sy = safe_dir[ky] / dz
+    sx = _axis(safe_dir, kx) / dz
+    sy = _axis(safe_dir, ky) / dz
     sz = jnp.asarray(1.0, dt) / dz
     utype = jnp.uint64 if dt == jnp.float64 else jnp.uint32
     zero = (~valid).astype(utype)
@@ -256,6 +256,12 @@ def _dot(a, b, zero):
     return (p[..., 0] + p[..., 1]) + p[..., 2]
 
 
+def _axis(x, k):
+    """x[..., k] for a per-ray axis k in {0, 1, 2}, by selects: indexing with a traced k is a
+    gather under vmap, several times slower on XLA's CPU backend (the same values either way)."""
+    return jnp.where(k == 0, x[..., 0], jnp.where(k == 1, x[..., 1], x[..., 2]))
+
+
 def triangles_watertight(ray: Ray, tri):
     """Watertight ray-triangle test (Woop, Benthin, Wald, JCGT 2013) against tri [K, 3, 3].
 
@@ -276,10 +282,10 @@ def triangles_watertight(ray: Ray, tri):
     vanish there (double hits, never a miss)."""
     dt = tri.dtype
     rel = tri - ray.org  # [K, 3 vertices, 3 axes]
-    az_ = rel[:, :, ray.kz]
+    az_ = _axis(rel, ray.kz)
     z = ray.zero
-    ax_ = rel[:, :, ray.kx] - rounded(ray.sx * az_, z)
-    ay_ = rel[:, :, ray.ky] - rounded(ray.sy * az_, z)
+    ax_ = _axis(rel, ray.kx) - rounded(ray.sx * az_, z)
+    ay_ = _axis(rel, ray.ky) - rounded(ray.sy * az_, z)
     A, B, C = 0, 1, 2
     U = _edge(ax_[:, C], ay_[:, C], ax_[:, B], ay_[:, B], z)
     V = _edge(ax_[:, A], ay_[:, A], ax_[:, C], ay_[:, C], z)

@@ -45,7 +45,8 @@ class NodeVisit(NamedTuple):
 
 def visit_node(bvh: BVH, ray: intersect.Ray, node, t_limit) -> NodeVisit:
     kind = bvh.kind[node]
-    t_entry, hit = intersect.box_entry(ray, bvh.lo[node], bvh.hi[node], t_limit)
+    lo, hi = bvh.boxes(node)
+    t_entry, hit = intersect.box_entry(ray, lo, hi, t_limit)
     hit = hit & (kind != EMPTY)
     rank, m = order.ranks(t_entry, hit)
     return NodeVisit(child_refs(kind, bvh.index[node], bvh.count[node]), t_entry, hit, rank, m)

@@ -13,11 +13,14 @@ configuration on exactly those rays:
 ``R(K)+distance``     distance-culled short stack, K = 5 if 5 is in ``ks`` else max(ks) (closest only)
 ``R(K)+parent``       parent-culling variant (closest only)
 ``R(K)+MT``           R(K) with the Moller-Trumbore triangle test (an accuracy option; closest only)
+``R(K)+compressed``   R(K) over :func:`trail.compress`'s 8-bit child boxes (closest only)
+``R(K) lockstep``     R(K) with ``lanes=0`` in calls of 4096 rays: the baseline before lanes
+``F lockstep``        the same for F
 ``F``                 :func:`trail.closest_hit_full_stack` (shadow: ``any_hit(stack_size=None)``)
 ``F+cull``            F with distance culling of stack entries (closest only)
 ``embree``            Embree 4 through embreex (:class:`trail.oracle.Embree`), one thread
 ``brute``             :func:`trail.closest_hit_brute_force`, only for meshes of at most
-                      ``brute_max_tris`` triangles and on the first ``brute_rays`` rays
+                      ``brute_max_tris`` triangles and on ``brute_rays`` rays spread evenly
 ====================  =====================================================================
 
 Timing. Rays are converted to float32 device arrays once, outside the timed region. Every
@@ -30,15 +33,23 @@ same way (its first call also commits the scene); the threads that gained CPU ti
 timed calls are counted from /proc/self/task, which is how "single-threaded" is verified (embreex
 traces rays one by one with rtcIntersect1/rtcOccluded1 on the calling thread).
 
+Lanes. All rays of a kind go to one call (``batch``, default "auto": all rays), which runs them
+through ``lanes`` persistent lanes (:mod:`trail.lanes`: a finished lane takes the next waiting
+ray, so the loop's iterations track the mean number of steps). The ``R(K) lockstep`` and
+``F lockstep`` rows are the baseline before lanes, in the same run: calls of ``LOCKSTEP_BATCH``
+(4096) rays with ``lanes=0``, where a vmapped ``while_loop`` runs until the slowest ray of the
+call is done and every ray's state is updated at every iteration. A timed run dispatches every
+batch back to back and waits once.
+
 With ``stats`` each trail configuration is also run once with ``stats=True`` (untimed, a second
-compile) to report mean/p99 steps, restarts, primitive tests and the loop iterations. The rays
-of one call advance in lockstep (a vmapped ``while_loop`` runs until its slowest ray is done),
-so ``lockstep_efficiency`` = mean iterations / max iterations is the fraction of the batched
-work that is useful.
+compile) to report mean/p99 steps, restarts, primitive tests and the loop iterations; for the
+lockstep rows, ``lockstep_efficiency`` = iterations the rays needed / iterations their calls ran
+is the fraction of the batched work that is useful.
 
 Accuracy (``accuracy_rays`` > 0, closest-hit and shadow kinds). The reference is F with the
 watertight test in float64, run by the same code under ``JAX_ENABLE_X64=1`` in a subprocess on
-the same rays and the same triangles (vertices rounded to float32 first, as the float32 BVH
+the same rays (``accuracy_rays`` of them, spread evenly: camera rays come row by row, so the
+first ones would all miss) and the same triangles (vertices rounded to float32 first, as the float32 BVH
 stores them, so only the arithmetic differs). Also run there: R(K) float64 watertight, R(K)
 float64 Moller-Trumbore, and R(K) float32 watertight under x64 (whose zero edge functions are
 recomputed in float64). Error metrics per configuration against the reference: the rate of
@@ -81,6 +92,7 @@ DEFAULT_BRUTE_RAYS = 2 ** 13
 BRUTE_BATCH = 2 ** 11
 DEFAULT_ACCURACY_RAYS = 2 ** 16
 DEFAULT_OUT_DIR = "out/bench"
+LOCKSTEP_BATCH = 2 ** 12
 SCHEMA = "trail.bench/1"
 
 # keys every JSON result has (the smoke test checks them)
@@ -167,9 +179,16 @@ class RaySet:
     def __len__(self):
         return len(self.origins)
 
-    def head(self, n: int) -> "RaySet":
-        return RaySet(self.kind, self.origins[:n], self.directions[:n],
-                      None if self.tmax is None else self.tmax[:n])
+    def take(self, idx) -> "RaySet":
+        return RaySet(self.kind, self.origins[idx], self.directions[idx],
+                      None if self.tmax is None else self.tmax[idx])
+
+
+def subset_indices(rays: int, n: int) -> np.ndarray:
+    """``n`` ray indices spread evenly over ``rays`` (every (rays // n)-th ray). Camera rays are
+    generated row by row, so the first n rays would all lie in the top rows of the image."""
+    n = min(int(n), int(rays))
+    return (np.arange(n, dtype=np.int64) * (rays // n)) if n > 0 else np.zeros(0, np.int64)
 
 
 def make_rays(vertices, faces, kind: str, n: int, *, seed: int = 0) -> RaySet:
@@ -288,6 +307,8 @@ class Config:
     k: Optional[int] = None
     cull: str = "none"
     intersector: str = "watertight"
+    lockstep: bool = False  # lanes=0, LOCKSTEP_BATCH rays per call: the baseline before lanes
+    compressed: bool = False  # the quantized node format (trail.compress)
 
 
 def configurations(ks: Sequence[int], query: str, *, brute: bool, variants: bool = True) -> list:
@@ -296,11 +317,14 @@ def configurations(ks: Sequence[int], query: str, *, brute: bool, variants: bool
     ks = list(ks)
     big = 5 if 5 in ks else max(ks)
     out = [Config(f"R({k})", "trail", "R", k) for k in ks]
+    out.append(Config(f"R({big}) lockstep", "trail", "R", big, lockstep=True))
     if query == "closest" and variants:
         out += [Config(f"R({big})+distance", "trail", "R", big, "distance"),
                 Config(f"R({big})+parent", "trail", "R", big, "parent"),
-                Config(f"R({big})+MT", "trail", "R", big, "none", "moller-trumbore")]
+                Config(f"R({big})+MT", "trail", "R", big, "none", "moller-trumbore"),
+                Config(f"R({big})+compressed", "trail", "R", big, compressed=True)]
     out.append(Config("F", "trail", "F"))
+    out.append(Config("F lockstep", "trail", "F", lockstep=True))
     if query == "closest":
         out.append(Config("F+cull", "trail", "F", cull="full"))
     out.append(Config("embree", "embree"))
@@ -309,30 +333,67 @@ def configurations(ks: Sequence[int], query: str, *, brute: bool, variants: bool
     return out
 
 
-def trail_call(cfg: Config, bvh, o, d, tmax, query: str, *, stats: bool = False):
-    """The trail API call for ``cfg`` on prepared rays (returns a :class:`trail.Hit`)."""
+def resolve_batch(batch, rays: int) -> int:
+    """Rays per traversal call: ``"auto"``, ``None`` or 0 is all rays in one call (the lanes
+    of :func:`trail.lanes.run_pool` batch inside it)."""
+    if batch == "auto":
+        batch = 0  # the lanes of trail.lanes.run_pool do the batching inside one call
+    if batch is None or int(batch) <= 0:
+        return rays
+    return min(int(batch), rays)
+
+
+def batched_call(cfg: Config, bvh, chunks, query: str, *, stats: bool = False, lanes=None):
+    """``trail_call`` on each (o, d, tmax) of ``chunks``; returns the list of Hits."""
+    return [trail_call(cfg, bvh, o, d, tmax, query, stats=stats, lanes=lanes) for o, d, tmax in chunks]
+
+
+def concat_hits(hits):
+    """(t, prim, stats or None) of a list of Hits, concatenated in numpy."""
+    from .visit import Stats
+
+    t = np.concatenate([np.asarray(h.t) for h in hits])
+    prim = np.concatenate([np.asarray(h.prim) for h in hits])
+    st = None
+    if hits[0].stats is not None:
+        st = Stats(*(np.concatenate([np.asarray(getattr(h.stats, f)).reshape(-1) for h in hits])
+                     for f in Stats._fields))
+    return t, prim, st
+
+
+def trail_call(cfg: Config, bvh, o, d, tmax, query: str, *, stats: bool = False, lanes=None):
+    """The trail API call for ``cfg`` on prepared rays (returns a :class:`trail.Hit`);
+    ``lanes`` as for :func:`trail.closest_hit` (a lockstep configuration always uses 0)."""
     from . import api
 
+    lanes = 0 if cfg.lockstep else lanes
     if query == "any":
         k = None if cfg.algorithm == "F" else cfg.k
         return api.any_hit(bvh, o, d, stack_size=k, tmax=tmax, intersector=cfg.intersector,
-                           stats=stats)
+                           stats=stats, lanes=lanes)
     if cfg.algorithm == "F":
         return api.closest_hit_full_stack(bvh, o, d, cull=cfg.cull == "full", tmax=tmax,
-                                          intersector=cfg.intersector, stats=stats)
+                                          intersector=cfg.intersector, stats=stats, lanes=lanes)
     return api.closest_hit(bvh, o, d, stack_size=cfg.k, cull=cfg.cull, tmax=tmax,
-                           intersector=cfg.intersector, stats=stats)
+                           intersector=cfg.intersector, stats=stats, lanes=lanes)
 
 
-def summarize_stats(stats) -> dict:
-    """Mean / p99 / max of the per-ray counters of a ``stats=True`` call."""
+def summarize_stats(stats, batch: Optional[int] = None) -> dict:
+    """Mean / p99 / max of the per-ray counters of a ``stats=True`` call (or of the
+    concatenated calls of consecutive batches of ``batch`` rays).
+
+    ``lockstep_efficiency``: loop iterations the rays needed over the iterations their calls
+    ran (each call runs as many as its slowest ray)."""
     out = {}
     for field in ("steps", "leaves", "prim_tests", "restarts", "max_stack", "iterations"):
         x = np.asarray(getattr(stats, field), np.float64).reshape(-1)
         out[field] = {"mean": float(x.mean()), "p99": float(np.percentile(x, 99)),
                       "max": float(x.max())}
-    it = out["iterations"]
-    out["lockstep_efficiency"] = it["mean"] / it["max"] if it["max"] > 0 else 1.0
+    if batch:
+        it = np.asarray(stats.iterations, np.float64).reshape(-1)
+        b = int(batch)
+        ran = sum(float(it[i:i + b].max()) * len(it[i:i + b]) for i in range(0, len(it), b))
+        out["lockstep_efficiency"] = float(it.sum()) / ran if ran > 0 else 1.0
     out["exhausted"] = int(np.asarray(stats.exhausted).sum())
     return out
 
@@ -376,7 +437,7 @@ _X64_SCRIPT = "import sys, trail.bench as b; b._x64_worker(sys.argv[1], sys.argv
 
 
 def float64_reference(vertices, faces, raysets, *, width: int, k: int, repeats: int = 3,
-                      timeout: float = 3600.0) -> dict:
+                      batch: int = 0, timeout: float = 3600.0) -> dict:
     """Run the float64 reference and the x64 accuracy options in a subprocess
     (``python -c`` with ``JAX_ENABLE_X64=1``) on ``raysets`` (list of :class:`RaySet`).
 
@@ -387,6 +448,7 @@ def float64_reference(vertices, faces, raysets, *, width: int, k: int, repeats: 
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
         arrays = {"vertices": v32, "faces": np.asarray(faces, np.int64),
                   "width": np.asarray(width), "k": np.asarray(k), "repeats": np.asarray(repeats),
+                  "batch": np.asarray(int(batch or 0)),
                   "kinds": np.asarray([r.kind for r in raysets])}
         for r in raysets:
             arrays[f"{r.kind}/o"] = r.origins.astype(np.float32).astype(np.float64)
@@ -425,7 +487,7 @@ def _x64_worker(src: str, dst: str) -> None:
     from .build import build as build_bvh
 
     a = np.load(src, allow_pickle=False)
-    width, k, repeats = int(a["width"]), int(a["k"]), int(a["repeats"])
+    width, k, repeats, batch = int(a["width"]), int(a["k"]), int(a["repeats"]), int(a["batch"])
     v, f = a["vertices"], a["faces"]
     bvh64 = build_bvh(v, f, width=width, dtype=np.float64)
     bvh32 = build_bvh(v, f, width=width, dtype=np.float32)
@@ -447,17 +509,25 @@ def _x64_worker(src: str, dst: str) -> None:
             o = jnp.asarray(a[f"{kind}/o"], dt)
             d = jnp.asarray(a[f"{kind}/d"], dt)
             tmax = None if tmax_np is None else jnp.asarray(tmax_np, dt)
-            if kind == "shadow":
-                fn = lambda: api.any_hit(bvh, o, d, stack_size=kk, tmax=tmax, intersector=isect)  # noqa: E731,B023
-            elif kk is None:
-                fn = lambda: api.closest_hit_full_stack(bvh, o, d, tmax=tmax, intersector=isect)  # noqa: E731,B023
-            else:
-                fn = lambda: api.closest_hit(bvh, o, d, stack_size=kk, tmax=tmax, intersector=isect)  # noqa: E731,B023
-            row, hit = time_calls(fn, repeats=repeats, n_rays=o.shape[0],
-                                  block=jax.block_until_ready, cache_size=api._trace._cache_size)
+            n = o.shape[0]
+            b = n if batch <= 0 else min(batch, n)
+            chunks = [(o[i:i + b], d[i:i + b], None if tmax is None else tmax[i:i + b])
+                      for i in range(0, n, b)]
+
+            def one(bvh, o, d, tmax, kk=kk, isect=isect):
+                if kind == "shadow":
+                    return api.any_hit(bvh, o, d, stack_size=kk, tmax=tmax, intersector=isect)
+                if kk is None:
+                    return api.closest_hit_full_stack(bvh, o, d, tmax=tmax, intersector=isect)
+                return api.closest_hit(bvh, o, d, stack_size=kk, tmax=tmax, intersector=isect)
+
+            fn = (lambda bvh=bvh, chunks=chunks, one=one: [one(bvh, *c) for c in chunks])
+            row, hits = time_calls(fn, repeats=repeats, n_rays=n, block=jax.block_until_ready,
+                                   cache_size=api._trace._cache_size)
             rows[name] = row
-            arrays[f"{kind}/{name}/t"] = np.asarray(hit.t, np.float64)
-            arrays[f"{kind}/{name}/prim"] = np.asarray(hit.prim, np.int64)
+            t, prim, _ = concat_hits(hits)
+            arrays[f"{kind}/{name}/t"] = np.asarray(t, np.float64)
+            arrays[f"{kind}/{name}/prim"] = np.asarray(prim, np.int64)
         meta[kind] = rows
     np.savez(dst, meta=np.asarray(json.dumps(meta)), **arrays)
 
@@ -487,7 +557,8 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
               ks: Sequence[int] = DEFAULT_KS, kinds: Sequence[str] = KINDS,
               brute_max_tris: int = DEFAULT_BRUTE_MAX_TRIS, brute_rays: int = DEFAULT_BRUTE_RAYS,
               repeats: int = 3, stats: bool = True, accuracy_rays: int = DEFAULT_ACCURACY_RAYS,
-              variants: bool = True, out_dir=DEFAULT_OUT_DIR, plots: bool = True, seed: int = 0,
+              variants: bool = True, batch="auto", lanes: Optional[int] = None,
+              out_dir=DEFAULT_OUT_DIR, plots: bool = True, seed: int = 0,
               verbose: bool = True) -> dict:
     """Benchmark every configuration on the same rays; returns the result dict and writes it.
 
@@ -497,12 +568,18 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
       rays: rays per kind. width: BVH width. ks: short-stack sizes of R(k).
       kinds: ray kinds, a subset of :data:`KINDS`.
       brute_max_tris: brute force only for meshes with at most this many triangles, on the
-        first ``brute_rays`` rays (in batches of ``BRUTE_BATCH``).
+        ``brute_rays`` rays spread evenly over the set (in batches of ``BRUTE_BATCH``).
       repeats: timed calls per configuration after the first (best one counts).
       stats: also run each trail configuration once with ``stats=True`` (untimed).
-      accuracy_rays: rays (the first ones of each kind) for the error metrics against the
-        float64 reference subprocess; 0 skips it.
+      accuracy_rays: rays (spread evenly over each kind's set, :func:`subset_indices`) for the
+        error metrics against the float64 reference subprocess; 0 skips it.
       variants: also time R(K)+distance, R(K)+parent and R(K)+MT (closest-hit kinds).
+      batch: rays per traversal call (see :func:`resolve_batch`; "auto", 0 or None: all rays
+        in one call, batched inside by ``lanes``). A timed run is every batch, dispatched back
+        to back, then one wait.
+      lanes: rays in flight per call (:func:`trail.closest_hit`'s ``lanes``; None: its
+        default). The ``lockstep`` rows always run lanes=0 on ``LOCKSTEP_BATCH`` rays per call:
+        the baseline before persistent lanes, measured in the same run.
       out_dir: where JSON and PNG files go (None: write nothing).
       plots: write the PNG plots. seed: ray seed. verbose: print progress and the table.
     """
@@ -528,6 +605,9 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
     t0 = time.perf_counter()
     bvh = build_bvh(v, f, width=width)
     build_s = time.perf_counter() - t0
+    from .compressed import compress, node_bytes
+
+    cbvh = compress(bvh)
     t0 = time.perf_counter()
     try:
         from . import oracle
@@ -538,6 +618,7 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
     embree_init_s = time.perf_counter() - t0
     big = 5 if 5 in ks else max(ks)
     brute = len(f) <= brute_max_tris
+    batch = resolve_batch(batch, rays)
     result = {
         "schema": SCHEMA,
         "mesh": {"name": name, "path": path, "triangles": int(len(f)), "vertices": int(len(v)),
@@ -545,12 +626,15 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
         "bvh": {"width": bvh.width, "depth": bvh.depth, "nodes": bvh.num_nodes,
                 "max_leaf": bvh.max_leaf, "trail_words": bvh.trail_words,
                 "full_stack_size": bvh.full_stack_size, "build_s": build_s,
+                "node_bytes": node_bytes(bvh), "compressed_node_bytes": cbvh.node_bytes(),
                 "embree_init_s": embree_init_s},
         "embree": {"available": embree is not None, "error": embree_error},
         "params": {"rays": rays, "width": width, "ks": list(ks), "kinds": list(kinds),
                    "repeats": repeats, "stats": stats, "accuracy_rays": accuracy_rays,
                    "brute_max_tris": brute_max_tris, "brute_rays": brute_rays if brute else 0,
-                   "seed": seed, "dtype": "float32", "accuracy_k": big, "variants": variants},
+                   "seed": seed, "dtype": "float32", "accuracy_k": big, "variants": variants,
+                   "batch": batch, "lanes": api._check_lanes(lanes),
+                   "lockstep_batch": LOCKSTEP_BATCH},
         "machine": machine_info(),
         "kinds": {},
         "accuracy": {},
@@ -567,19 +651,28 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
         o, d = jnp.asarray(rs.origins, dt), jnp.asarray(rs.directions, dt)
         tmax = None if rs.tmax is None else jnp.asarray(rs.tmax, dt)
         jax.block_until_ready((o, d, tmax))
+        chunks = [(o[i:i + batch], d[i:i + batch], None if tmax is None else tmax[i:i + batch])
+                  for i in range(0, rays, batch)]
+        lock_chunks = [(o[i:i + LOCKSTEP_BATCH], d[i:i + LOCKSTEP_BATCH],
+                        None if tmax is None else tmax[i:i + LOCKSTEP_BATCH])
+                       for i in range(0, rays, LOCKSTEP_BATCH)]
+        jax.block_until_ready((chunks, lock_chunks))
         rows, hits[kind] = {}, {}
         for cfg in configurations(ks, rs.query, brute=brute, variants=variants):
             if cfg.kind == "embree" and embree is None:
                 continue
             if cfg.kind == "trail":
-                fn = (lambda c=cfg: trail_call(c, bvh, o, d, tmax, rs.query))
+                ch = lock_chunks if cfg.lockstep else chunks
+                tree = cbvh if cfg.compressed else bvh
+                fn = (lambda c=cfg, ch=ch, tree=tree: batched_call(c, tree, ch, rs.query, lanes=lanes))
                 row, hit = time_calls(fn, repeats=repeats, n_rays=rays, block=jax.block_until_ready,
                                       cache_size=api._trace._cache_size)
-                prim = np.asarray(hit.prim)
-                t = np.asarray(hit.t)
+                t, prim, _ = concat_hits(hit)
                 if stats:
-                    s = jax.block_until_ready(trail_call(cfg, bvh, o, d, tmax, rs.query, stats=True))
-                    row["stats"] = summarize_stats(s.stats)
+                    s = jax.block_until_ready(batched_call(cfg, tree, ch, rs.query, stats=True,
+                                                           lanes=lanes))
+                    row["stats"] = summarize_stats(concat_hits(s)[2], LOCKSTEP_BATCH if cfg.lockstep
+                                                   else None)
             elif cfg.kind == "embree":
                 tm = np.inf if rs.tmax is None else rs.tmax
                 if rs.query == "any":
@@ -591,9 +684,10 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
                     prim, t = np.where(hit, 0, -1), np.where(hit, 0.0, np.inf)
                 else:
                     prim, t = hit.prim, hit.t
-            else:  # brute force, on the first brute_rays rays in batches
+            else:  # brute force, on every (rays // brute_rays)-th ray, in batches
                 nb = min(rays, brute_rays)
-                ob, db = o[:nb], d[:nb]
+                sub = jnp.asarray(subset_indices(rays, nb))
+                ob, db = o[sub], d[sub]
 
                 def fn(ob=ob, db=db, nb=nb):
                     parts = [api.closest_hit_brute_force(bvh, ob[i:i + BRUTE_BATCH], db[i:i + BRUTE_BATCH])
@@ -604,7 +698,9 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
                                         cache_size=api._trace._cache_size)
                 prim = np.concatenate([np.asarray(p.prim) for p in parts])
                 t = np.concatenate([np.asarray(p.t) for p in parts])
-            hits[kind][cfg.name] = (np.asarray(t), np.asarray(prim))
+                row["ray_indices"] = f"every {rays // nb}-th ray"
+            idx = subset_indices(rays, len(prim)) if len(prim) < rays else None
+            hits[kind][cfg.name] = (np.asarray(t), np.asarray(prim), idx)
             row["config"] = dataclasses.asdict(cfg)
             rows[cfg.name] = row
             _log(verbose, f"[bench] {kind:8s} {cfg.name:16s} {row['rays_per_s']:12.0f} rays/s  "
@@ -616,7 +712,7 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
     if accuracy_rays and accuracy_rays > 0:
         result["accuracy"] = _accuracy(v, f, raysets, hits, result, canon, width=width, k=big,
                                        n=min(rays, int(accuracy_rays)), repeats=repeats,
-                                       verbose=verbose)
+                                       batch=batch, verbose=verbose)
     result["elapsed_s"] = time.perf_counter() - t_start
     if hasattr(os, "getloadavg"):
         result["machine"]["load_average_end"] = list(os.getloadavg())
@@ -630,16 +726,16 @@ def _check_agreement(rows, hits, canon, query):
     """Per configuration: rays whose (canonical) primitive differs from F's, and rays whose t
     differs from F's bit for bit (trail configurations share the arithmetic, so both should be 0
     for them; Embree's and the MT test's answers may differ)."""
-    t_f, p_f = hits["F"]
+    t_f, p_f, _ = hits["F"]
     for name, row in rows.items():
-        t, p = hits[name]
-        n = len(p)
-        pa, pb = canon_of(p, canon), canon_of(p_f[:n], canon)
+        t, p, idx = hits[name]
+        tf, pf = (t_f, p_f) if idx is None else (t_f[idx], p_f[idx])
+        pa, pb = canon_of(p, canon), canon_of(pf, canon)
         if query == "any":
             pa, pb = pa >= 0, pb >= 0
         row["differs_from_F"] = int(np.sum(pa != pb))
         if query == "closest":
-            row["t_differs_from_F"] = int(np.sum(np.asarray(t, np.float64) != np.asarray(t_f[:n], np.float64)))
+            row["t_differs_from_F"] = int(np.sum(np.asarray(t, np.float64) != np.asarray(tf, np.float64)))
 
 
 def ratios(rows: dict, ks, big: int) -> dict:
@@ -658,35 +754,50 @@ def ratios(rows: dict, ks, big: int) -> dict:
     add("F+cull", "F")
     add("F+cull", "embree")
     add(f"R({big})", "F+cull")
-    for v in ("distance", "parent", "MT"):
+    add(f"R({big})", f"R({big}) lockstep")
+    add("F", "F lockstep")
+    add(f"R({big}) lockstep", "embree")
+    for v in ("distance", "parent", "MT", "compressed"):
         add(f"R({big})+{v}", f"R({big})")
     add("brute", "F")
     add("brute", "embree")
     return out
 
 
-def _accuracy(v, f, raysets, hits, result, canon, *, width, k, n, repeats, verbose) -> dict:
+def _accuracy(v, f, raysets, hits, result, canon, *, width, k, n, repeats, batch, verbose) -> dict:
     """Error metrics of every configuration (and the x64 options) against the float64 reference."""
-    sets = [raysets[kind].head(n) for kind in raysets]
-    _log(verbose, f"[bench] float64 reference (x64 subprocess) on {n} rays per kind")
-    ref = float64_reference(v, f, sets, width=width, k=k, repeats=repeats)
+    rays = len(next(iter(raysets.values())))
+    sel = subset_indices(rays, n)
+    sets = [raysets[kind].take(sel) for kind in raysets]
+    _log(verbose, f"[bench] float64 reference (x64 subprocess) on {n} rays per kind "
+                  f"(every {rays // n}-th ray)")
+    ref = float64_reference(v, f, sets, width=width, k=k, repeats=repeats, batch=batch)
     out = {}
     for kind, x64 in ref.items():
         query = raysets[kind].query
         rt, rp = x64[X64_REFERENCE]["t"], x64[X64_REFERENCE]["prim"]
         rows = []
-        candidates = [(name, *hits[kind][name], result["kinds"][kind]["rows"][name]["rays_per_s"],
-                       "float32") for name in hits[kind]]
-        candidates += [(name, x["t"], x["prim"], x["timing"]["rays_per_s"], "x64")
+        candidates = []
+        for name, (t, p, idx) in hits[kind].items():
+            # positions (in the accuracy subset, and in the configuration's arrays) of the rays
+            # both cover: all of the subset for a full run, the overlap for brute force
+            ray_ids = np.arange(rays) if idx is None else idx
+            _, at_ref, at_cfg = np.intersect1d(sel, ray_ids, assume_unique=True, return_indices=True)
+            candidates.append((name, t[at_cfg], p[at_cfg], at_ref,
+                               result["kinds"][kind]["rows"][name]["rays_per_s"], "float32"))
+        candidates += [(name, x["t"], x["prim"], np.arange(len(sel)), x["timing"]["rays_per_s"], "x64")
                        for name, x in x64.items()]
-        for name, t, p, rps, where in candidates:
-            m = min(n, len(p))
+        for name, t, p, at, rps, where in candidates:
+            if len(at) == 0:
+                continue
             if query == "any":
-                err = occlusion_metrics(np.asarray(p[:m]) >= 0, rp[:m] >= 0)
+                err = occlusion_metrics(np.asarray(p) >= 0, rp[at] >= 0)
             else:
-                err = error_metrics(t[:m], p[:m], rt[:m], rp[:m], canon)
+                err = error_metrics(t, p, rt[at], rp[at], canon)
             rows.append({"name": name, "rays_per_s": rps, "run": where, **err})
-        out[kind] = {"rays": n, "reference": X64_REFERENCE + " (x64 subprocess)", "rows": rows,
+        out[kind] = {"rays": n, "ray_indices": f"every {rays // n}-th ray",
+                     "reference": X64_REFERENCE + " (x64 subprocess)", "rows": rows,
+                     "hit_rate": float(np.mean(rp >= 0)),
                      "x64_timing": {name: x["timing"] for name, x in x64.items()}}
     return out
 
@@ -727,7 +838,8 @@ def format_table(result: dict) -> str:
         rat = result["kinds"][kind]["ratios"]
         lines.append(f"{kind} ratios: " + ", ".join(f"{k} {x:.3g}" for k, x in rat.items()))
     for kind, acc in result.get("accuracy", {}).items():
-        lines += ["", f"accuracy ({kind}, {acc['rays']} rays, reference {acc['reference']}):", "",
+        lines += ["", f"accuracy ({kind}, {acc['rays']} rays: {acc.get('ray_indices', '')}, "
+                      f"hit rate {acc.get('hit_rate', float('nan')):.3f}; reference {acc['reference']}):", "",
                   "| config | run | rays/s | wrong prim | hit/miss | t ulps mean | p99 | max |",
                   "|---|---|---:|---:|---:|---:|---:|---:|"]
         def g(r, key):
@@ -876,9 +988,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--brute-max-tris", type=int, default=DEFAULT_BRUTE_MAX_TRIS,
                         help="run brute force only on meshes with at most this many triangles")
     parser.add_argument("--brute-rays", type=int, default=DEFAULT_BRUTE_RAYS,
-                        help="rays (the first ones) for brute force")
+                        help="rays (spread evenly over the ray set) for brute force")
     parser.add_argument("--accuracy-rays", type=int, default=DEFAULT_ACCURACY_RAYS,
                         help="rays for the error metrics against the float64 reference (0: skip)")
+    parser.add_argument("--batch", type=int, default=None,
+                        help="rays per traversal call (default 0: all rays in one call, batched "
+                             "inside by --lanes)")
+    parser.add_argument("--lanes", type=int, default=None,
+                        help="rays in flight per call (default: trail's DEFAULT_LANES; 0: lockstep)")
     parser.add_argument("--no-stats", action="store_true", help="skip the untimed stats=True runs")
     parser.add_argument("--no-variants", action="store_true",
                         help="skip R(K)+distance, R(K)+parent and R(K)+MT")
@@ -894,6 +1011,7 @@ def run_from_args(args: argparse.Namespace) -> int:
                        brute_max_tris=args.brute_max_tris, brute_rays=args.brute_rays,
                        repeats=args.repeats, stats=not args.no_stats,
                        accuracy_rays=args.accuracy_rays, variants=not args.no_variants,
+                       batch="auto" if args.batch is None else args.batch, lanes=args.lanes,
                        out_dir=args.out_dir,
                        plots=not args.no_plots, seed=args.seed, verbose=not args.quiet)
     if args.quiet:

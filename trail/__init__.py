@@ -9,6 +9,7 @@ from .api import (Hit, all_hits, any_hit, closest_hit, closest_hit_brute_force,
                   closest_hit_full_stack)
 from .bvh import BVH, InvalidBVH, from_arrays, max_depth, validate
 from .compressed import CompressedBVH, compress
+from .sharding import shard_rays
 from .visit import Record, Stats
 
 try:  # builders and scene loading (modules added alongside)
@@ -22,5 +23,5 @@ except ImportError:  # pragma: no cover
     pass
 
 __all__ = ["BVH", "CompressedBVH", "Hit", "compress", "InvalidBVH", "Record", "Stats", "all_hits", "any_hit", "build",
-           "closest_hit", "closest_hit_brute_force", "closest_hit_full_stack", "from_arrays",
+           "closest_hit", "closest_hit_brute_force", "closest_hit_full_stack", "from_arrays", "shard_rays",
            "from_topology", "load", "max_depth", "to_topology", "validate"]

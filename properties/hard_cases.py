@@ -286,3 +286,61 @@ def degenerate_triangles(draw, *, kinds=None, max_coordinate: Optional[int] = No
             s = np.array([draw(step) * draw(st.sampled_from((1, -1))) for _ in range(3)])
         tri = np.stack([a, a + s, a + 2 * s])
     return tri.astype(np.float32), kind
+
+
+# --------------------------------------------------------------------------------- traversal cases
+
+@dataclasses.dataclass
+class HardTraversalCase:
+    """A :class:`HardCase` with a BVH over its mesh (``width`` drawn), a short stack size ``k``
+    and a culling variant: the input of :func:`properties.theorems.hard_cases_bit_identical`.
+    ``padded`` is the BVH in the harness's shared mesh layout (16 wide, 16384 rows)."""
+
+    mesh: str  # "name/placement"
+    width: int
+    k: int
+    cull: str
+    rays: hc.Rays = dataclasses.field(repr=False)
+    hard: HardMesh = dataclasses.field(repr=False)
+    bvh: object = dataclasses.field(repr=False, default=None)
+    padded: object = dataclasses.field(repr=False, default=None)
+
+    def describe(self) -> str:
+        return (f"width={self.width}, k={self.k}, cull={self.cull!r}\n"
+                + HardCase(self.hard, self.rays).describe())
+
+
+_BVH_CACHE: dict = {}
+
+
+def _hard_bvh(mesh: HardMesh, width: int):
+    key = (mesh.name, mesh.placement, width)
+    if key not in _BVH_CACHE:
+        import trail
+        from trail.bvh import MAX_WIDTH, pad
+
+        from .strategies import MESH_BUCKET
+
+        bvh = trail.build(mesh.vertices, mesh.faces, width=width)
+        size = max(MESH_BUCKET, 1 << (max(bvh.num_nodes, bvh.num_triangles) - 1).bit_length())
+        _BVH_CACHE[key] = (bvh, pad(bvh, width=MAX_WIDTH, nodes=size, triangles=size))
+    return _BVH_CACHE[key]
+
+
+@st.composite
+def hard_traversal_cases(draw, *, meshes=None, placements_=None, families=None,
+                         max_rays: Optional[int] = None, widths=None):
+    """A :class:`HardTraversalCase`: :func:`hard_cases` (bounds as there), a width from
+    ``widths`` (default 2, 3, 4, 6, 8, 16), k from :func:`properties.strategies.stack_sizes` and
+    a culling variant (none, distance, parent). Shrinks to the torus, width 2, k 0, no culling."""
+    from .strategies import stack_sizes
+
+    case = draw(hard_cases(meshes=meshes, placements_=placements_, families=families,
+                           max_rays=max_rays))
+    ws = _choices("widths", widths, (2, 3, 4, 6, 8, 16), tuple(range(2, 17)))
+    width = draw(st.sampled_from(ws))
+    k = draw(stack_sizes())
+    cull = draw(st.sampled_from(("none", "distance", "parent")))
+    bvh, padded = _hard_bvh(case.mesh, width)
+    return HardTraversalCase(f"{case.mesh.name}/{case.mesh.placement}", width, k, cull, case.rays,
+                             case.mesh, bvh, padded)

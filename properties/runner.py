@@ -22,7 +22,8 @@ from . import strategies as S
 from . import theorems as T
 
 ALL = {**{n: (f, "tree") for n, f in T.THEOREMS.items()},
-       **{n: (f, "mesh") for n, f in T.MESH_THEOREMS.items()}}
+       **{n: (f, "mesh") for n, f in T.MESH_THEOREMS.items()},
+       **{n: (f, "hard") for n, f in T.HARD_THEOREMS.items()}}
 
 
 @dataclasses.dataclass
@@ -46,7 +47,12 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
                 start_seed: int = 0, out=sys.stdout, repro_dir=None) -> Tally:
     fn, kind = ALL[name]
     tally = Tally(name)
-    strategy = S.cases() if kind == "tree" else S.mesh_cases()
+    if kind == "hard":
+        from . import hard_cases as H
+
+        strategy = H.hard_traversal_cases()
+    else:
+        strategy = S.cases() if kind == "tree" else S.mesh_cases()
     t0 = time.time()
     failing = {}
 

@@ -261,3 +261,47 @@ def agrees_with_embree(case):
 
 
 MESH_THEOREMS = {"agrees_with_embree": agrees_with_embree}
+
+
+INSIDE_KINDS = ("random", "vertex", "edge")  # the rays of trail.hard_cases.inside_rays
+
+
+def hard_cases_bit_identical(case, *, intersector: str = "watertight"):
+    """Theorem 1 on the hard cases (issue 5), plus watertightness. On a closed embedded mesh in
+    a hard placement (offset 1e5, scale 1e-6 or 1e6, float32 vertices) with hard rays (from
+    inside at vertices and edge midpoints, axis-parallel, at axis-aligned faces, from the
+    surface, NaN/inf): R(k) with the drawn culling variant, F and F+cull return the same
+    (t, prim, u, v) bits; and every ray from inside hits (watertight test).
+
+    Preconditions: the mesh is closed and each inside ray starts at a point of winding number
+    1 (what :func:`trail.hard_cases.inside_rays` guarantees); nothing for the bit identity."""
+    from trail import hard_cases as hc
+
+    r = case.rays
+    args = dict(padded=case.padded, width=case.width, tmin=r.tmin.astype(np.float32),
+                tmax=r.tmax.astype(np.float32), intersector=intersector)
+    o, d = r.origins.astype(np.float32), r.directions.astype(np.float32)
+    got = harness.trace(case.bvh, o, d, algorithm="restart", k=case.k, cull=case.cull, **args)
+    full = harness.trace(case.bvh, o, d, algorithm="full", **args)
+    fcull = harness.trace(case.bvh, o, d, algorithm="full", cull="distance", **args)
+    kinds = [hc.KINDS[k] for k in r.kind]
+    for other, name in ((full, "F"), (fcull, "F+cull")):
+        for f in ("t", "prim", "u", "v"):
+            x, y = getattr(got, f), getattr(other, f)
+            xb = x.view(np.uint32) if x.dtype == np.float32 else x
+            yb = y.view(np.uint32) if y.dtype == np.float32 else y
+            bad = np.flatnonzero(xb != yb)
+            if bad.size:
+                i = int(bad[0])
+                raise AssertionError(
+                    f"R({case.k}, cull={case.cull}) and {name} differ on ray {i} ({kinds[i]}), "
+                    f"field {f}: t={got.t[i]!r}/{other.t[i]!r} prim={got.prim[i]}/{other.prim[i]}"
+                    f"\n{case.describe()}")
+    inside = np.isin(np.asarray(kinds), INSIDE_KINDS)
+    missed = np.flatnonzero(inside & (got.prim < 0))
+    assert missed.size == 0, (f"ray {int(missed[0])} ({kinds[int(missed[0])]}) from inside "
+                              f"{case.mesh} missed\n{case.describe()}")
+    return {"rays": len(r), "inside": int(inside.sum())}
+
+
+HARD_THEOREMS = {"hard_cases_bit_identical": hard_cases_bit_identical}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 
 from properties import strategies as S
 from properties import theorems as T
@@ -37,6 +37,32 @@ def test_theorem_agrees_with_embree():
         T.agrees_with_embree(case)
 
     check()
+
+
+def test_theorem_hard_cases_bit_identical():
+    from properties import hard_cases as H
+
+    @given(H.hard_traversal_cases())
+    @settings(max_examples=40)
+    def check(case):
+        T.hard_cases_bit_identical(case)
+
+    check()
+
+
+def test_hard_case_theorem_fails_for_the_non_watertight_test():
+    """The theorem can fail: Moller-Trumbore lets rays from inside the torus slip through
+    shared edges and vertices (about 3.5% of vertex and edge rays in scripts/stability.py)."""
+    from properties import hard_cases as H
+    from trail import hard_cases as hc
+
+    mesh = H._hard_mesh("torus", "identity")
+    rays = hc.inside_rays(mesh.vertices, mesh.faces, 600, seed=1, origins=mesh.origins)
+    bvh, padded = H._hard_bvh(mesh, 4)
+    case = H.HardTraversalCase("torus/identity", 4, 1, "none", rays, mesh, bvh, padded)
+    T.hard_cases_bit_identical(case)  # watertight: passes
+    with pytest.raises(AssertionError, match="from inside torus/identity missed"):
+        T.hard_cases_bit_identical(case, intersector="moller-trumbore")
 
 
 def test_classify_disagreements():

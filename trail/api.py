@@ -29,9 +29,17 @@ from .visit import ALL, ANY, CLOSEST, QUERIES, Record, Stats
 
 
 DEFAULT_LANES = 1024
-"""Rays in flight per call (``lanes=None``): a call over more rays runs them through this many
-persistent lanes (:func:`trail.lanes.run_pool`); ``lanes=0`` runs all rays of a call in lockstep.
-Chosen with ``trail bench --lanes`` (see the README); results are the same bits either way."""
+"""Rays in flight per call on a CPU (``lanes=None``): a call over more rays runs them through this
+many persistent lanes (:func:`trail.lanes.run_pool`); ``lanes=0`` runs all rays of a call in
+lockstep. Results are the same bits either way. 1024 is the best of 256/1024/4096 for bunny,
+width 6 on a 2-core CPU (``python scripts/lanes_sweep.py``: 193k, 269k, 240k rays/s; 66k in
+lockstep batches of 4096)."""
+ACCELERATOR_LANES = 1 << 17
+"""The same on a GPU or TPU, where a lane is a thread and more of them hide memory latency."""
+
+
+def default_lanes() -> int:
+    return DEFAULT_LANES if jax.default_backend() == "cpu" else ACCELERATOR_LANES
 
 
 class Hit(NamedTuple):
@@ -142,7 +150,7 @@ def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, sta
 
 def _check_lanes(lanes):
     if lanes is None:
-        return DEFAULT_LANES
+        return default_lanes()
     if isinstance(lanes, bool) or not isinstance(lanes, numbers.Integral) or lanes < 0:
         raise ValueError(f"lanes={lanes!r} must be None (default), 0 (all rays in lockstep) or a "
                          "positive number of rays in flight")
@@ -171,7 +179,10 @@ def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None
     origins, directions: [..., 3] floating arrays (cast to the BVH's dtype); tmin, tmax:
     scalars or [...] (default 0 and +inf). cull: "none", "distance" or "parent" (the paper's
     two stack-culling variants). intersector: "watertight" (default) or "moller-trumbore".
-    Returns :class:`Hit` of shape [...]; ties in t go to the smaller primitive id.
+    lanes: rays in flight (None: :func:`default_lanes`; 0: all rays of the call in lockstep;
+    the same bits either way, see :mod:`trail.lanes`). ``bvh`` may also be a
+    :func:`trail.compress`-ed one. Returns :class:`Hit` of shape [...]; ties in t go to the
+    smaller primitive id.
     """
     k = _check_stack_size(stack_size)
     _check_choice("cull", cull, CULLS)
@@ -190,7 +201,8 @@ def closest_hit_full_stack(bvh: BVH, origins, directions, *, cull: bool = False,
 
 
 def any_hit(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tmin=None, tmax=None,
-            intersector: str = WATERTIGHT, stats: bool = False, record: int = 0, lanes: Optional[int] = None) -> Hit:
+            intersector: str = WATERTIGHT, stats: bool = False, record: int = 0,
+            lanes: Optional[int] = None) -> Hit:
     """Some hit in [tmin, tmax] per ray (shadow rays): stops at the first leaf with a hit.
     ``stack_size=None`` uses the full-stack traversal F. ``hit.prim >= 0`` means occluded;
     the hit returned is the closest one within the first leaf that has one, so it is the same
@@ -204,7 +216,8 @@ def any_hit(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tmi
 
 
 def all_hits(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tmin=None,
-             tmax=None, intersector: str = WATERTIGHT, stats: bool = False, record: int = 0, lanes: Optional[int] = None) -> Hit:
+             tmax=None, intersector: str = WATERTIGHT, stats: bool = False, record: int = 0,
+             lanes: Optional[int] = None) -> Hit:
     """Every hit in the fixed interval [tmin, tmax]: ``n_hits`` counts them, t/prim is the
     closest. Nothing shrinks the interval, so R(k) visits exactly F's leaves in F's order."""
     if stack_size is None:

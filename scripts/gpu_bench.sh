@@ -90,3 +90,7 @@ echo "== trail.bench ($MESH, width $WIDTH, $RAYS rays per kind, ks $KS, kinds $K
 set -x
 "$PY" -m trail.bench "$MESH" --width "$WIDTH" --rays "$RAYS" --ks "$KS" --kinds "$KINDS" \
   --accuracy-rays "$ACCURACY_RAYS" --repeats "$REPEATS" --out-dir "$OUT_DIR" ${EXTRA:-}
+set +x
+echo "== lanes sweep (R(5) and F; lanes=0 is one lockstep call over all rays)"
+"$PY" scripts/lanes_sweep.py "$MESH" --width "$WIDTH" --rays "$RAYS" --batch "$RAYS" \
+  --lanes 0,16384,65536,131072,262144 --full | tee "$OUT_DIR/lanes_sweep.txt"

@@ -5,7 +5,7 @@ them.
 
 Every scene is a float32-rounded embedded mesh (trail/data only). All scenes of one width share
 one padded layout and every traversal call takes exactly N_RAYS rays, so each (width, traversal)
-pair compiles once for the whole file: 16 compiles (widths 2, 4, 8, 16 x F, R(0), R(1), R(5)).
+pair compiles once for the whole file: 8 compiles (widths 2, 8 x F, R(0), R(1), R(5)).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from trail import intersect, scene
 from trail.bvh import next_bucket, pad
 
 N_RAYS = 1024
-WIDTHS = (2, 4, 8, 16)
+WIDTHS = (2, 8)  # every width: properties.theorems.hard_cases_bit_identical
 KS = (0, 1, 5)
 MESHES = ("torus", "box", "fandisk")
 PLACEMENTS = ("identity", "offset-1e5")

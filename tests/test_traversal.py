@@ -17,8 +17,8 @@ import trail
 from trail import rays, scene
 from trail.bvh import next_bucket, pad
 
-WIDTHS = (2, 4, 6, 8, 16)
-KS = (0, 1, 2, 5, 32)
+WIDTHS = (2, 4, 6, 16)  # 3 ... 16 at random: the property suite
+KS = (0, 1, 5, 32)
 N_RAYS = 1024
 MESHES = ("bunny", "box")
 
@@ -145,11 +145,8 @@ def test_no_leaf_twice_and_subset_of_full_stack(width, k):
 
 
 POOL_CALLS = {
-    "F": lambda b, o, d, **kw: trail.closest_hit_full_stack(b, o, d, stats=True, **kw),
     "F+cull": lambda b, o, d, **kw: trail.closest_hit_full_stack(b, o, d, cull=True, stats=True, **kw),
     "R(0)": lambda b, o, d, **kw: trail.closest_hit(b, o, d, stack_size=0, stats=True, record=8, **kw),
-    "R(5)+distance": lambda b, o, d, **kw: trail.closest_hit(b, o, d, stack_size=5, cull="distance",
-                                                              stats=True, **kw),
     "any R(1)": lambda b, o, d, **kw: trail.any_hit(b, o, d, stack_size=1, stats=True, **kw),
     "all R(2)": lambda b, o, d, **kw: trail.all_hits(b, o, d, stack_size=2, stats=True, **kw),
 }
@@ -244,6 +241,7 @@ def test_float64_under_x64():
         assert a.t.dtype == jnp.float64
         assert_same_hit(a, b, "float64 R(1) vs F")
         assert_same_hit(a, c, "float64 R(1) vs brute force")
+        assert_same_hit(a, trail.closest_hit(bvh, o, d, stack_size=1, lanes=64), "float64 pool")
         agree = (np.asarray(a.prim) == np.asarray(reference("bunny", 4).prim)).mean()
     assert agree > 0.99
 

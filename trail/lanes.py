@@ -86,9 +86,9 @@ def run_pool(kernel: Kernel, make_ray: Callable, rays, lanes: int):
         out = jax.tree_util.tree_map(lambda o, r: o.at[at].set(r, mode="drop"), out, res)
         # free lanes (just finished, or idle since the queue ran dry) take the next rays
         free = done | (idx >= n)
-        new_idx = nxt + jnp.cumsum(free.astype(jnp.int32)) - 1
+        new_idx = nxt + jnp.cumsum(free, dtype=jnp.int32) - 1
         new_idx = jnp.where(free, jnp.minimum(new_idx, n), idx)
-        nxt = nxt + jnp.sum(free.astype(jnp.int32))
+        nxt = nxt + jnp.sum(free, dtype=jnp.int32)
         new_ray = gather(new_idx)
         ray = _where(free, new_ray, ray)
         s = _where(free, vinit(new_ray), s)

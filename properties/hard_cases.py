@@ -331,13 +331,13 @@ def _hard_bvh(mesh: HardMesh, width: int):
 def hard_traversal_cases(draw, *, meshes=None, placements_=None, families=None,
                          max_rays: Optional[int] = None, widths=None):
     """A :class:`HardTraversalCase`: :func:`hard_cases` (bounds as there), a width from
-    ``widths`` (default 2, 3, 4, 6, 8, 16), k from :func:`properties.strategies.stack_sizes` and
+    ``widths`` (default every width 2 ... 16), k from :func:`properties.strategies.stack_sizes` and
     a culling variant (none, distance, parent). Shrinks to the torus, width 2, k 0, no culling."""
     from .strategies import stack_sizes
 
     case = draw(hard_cases(meshes=meshes, placements_=placements_, families=families,
                            max_rays=max_rays))
-    ws = _choices("widths", widths, (2, 3, 4, 6, 8, 16), tuple(range(2, 17)))
+    ws = _choices("widths", widths, tuple(range(2, 17)), tuple(range(2, 17)))
     width = draw(st.sampled_from(ws))
     k = draw(stack_sizes())
     cull = draw(st.sampled_from(("none", "distance", "parent")))

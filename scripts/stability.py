@@ -426,6 +426,38 @@ def table(results, invalid):
     return "\n".join(lines)
 
 
+def markdown(report) -> str:
+    """The README's table: misses from inside per configuration and method (counts out of the
+    rays per configuration; random / vertex / edge), double hits and wrong primitives per
+    million, t error p99 in ulps; and the NaN/inf rays."""
+    res = report["results"]
+    n = report["rays_per_config"]
+    lines = [f"{n:,} rays from inside per mesh and placement (a third random, a third at vertices, "
+             "a third at edge midpoints); misses are counts (random/vertex/edge), the rest per million "
+             "rays or in float32 ulps against the float64 watertight traversal:", "",
+             "| mesh | placement | " + " | ".join(f"{m} misses" for m in METHODS)
+             + " | watertight double hits /M | wrong prim /M (wt, fast, embree) | t ulps p99 (wt, fast, embree) |",
+             "|---|---|" + "---:|" * (len(METHODS) + 3)]
+    for cfg, figs in res.items():
+        mesh, place = cfg.split("/")
+        miss = [f"{figs[m]['misses']} ({'/'.join(str(figs[m][f'misses_{k}']) for k in KIND_NAMES)})"
+                for m in METHODS]
+        wrong = ", ".join(f"{figs[m].get('wrong_per_million', float('nan')):.1f}" for m in METHODS)
+        ulps = ", ".join(f"{figs[m].get('t_ulps', {}).get('p99', float('nan')):.1f}" for m in METHODS)
+        dbl = figs["trail-watertight"].get("double_window_per_million", float("nan"))
+        lines.append(f"| {mesh} | {place} | " + " | ".join(miss) + f" | {dbl:,.0f} | {wrong} | {ulps} |")
+    inv = report.get("invalid") or {}
+    if inv:
+        lines += ["", "| mesh | NaN/inf/empty rays | hits (wt, fast, embree) | steps max (wt) | "
+                  "cost per ray vs a valid ray (wt, embree) |", "|---|---:|---|---:|---|"]
+        for mesh, r in inv.items():
+            hits = ", ".join(str(r[f"{m}/invalid"]["hits"]) for m in METHODS)
+            lines.append(f"| {mesh} | {r['trail-watertight/invalid']['rays']:,} | {hits} | "
+                         f"{r['trail-watertight/invalid_steps_max']} | "
+                         f"{r['trail-watertight/cost_ratio']:.2f}, {r['embree/cost_ratio']:.2f} |")
+    return "\n".join(lines)
+
+
 # --------------------------------------------------------------------------------- main
 
 METHODS = ("trail-watertight", "trail-fast", "embree")
@@ -476,8 +508,13 @@ def main(argv=None):
     p.add_argument("--refigure", action="store_true",
                    help="recompute the figures and the table from the saved work files of --out "
                         "(no tracing; for a changed classification)")
+    p.add_argument("--markdown", action="store_true",
+                   help="print the README's markdown table from the JSON at --out (no tracing)")
     p.add_argument("--x64-worker", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.markdown:
+        print(markdown(json.loads(pathlib.Path(args.out).read_text())))
+        return 0
     if args.x64_worker:
         return x64_worker(args.x64_worker)
     if args.refigure:

@@ -303,11 +303,29 @@ def triangles_watertight(ray: Ray, tri):
         U, V, W = (jnp.where(E == 0, Ex, E) for E, Ex in ((U, Ue), (V, Ve), (W, We)))
     inside = ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
     det = U + V + W
-    zs = ray.sz * az_
-    T = (rounded(U * zs[:, A], z) + rounded(V * zs[:, B], z)) + rounded(W * zs[:, C], z)
     rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
-    t = T * rcp
-    return _finish(ray, tri, t, inside & (det != 0)), V * rcp, W * rcp
+    return _finish(ray, tri, plane_distance(ray, tri, rel), inside & (det != 0)), V * rcp, W * rcp
+
+
+def plane_distance(ray: Ray, tri, rel):
+    """t of the ray's crossing with each triangle's plane: dot(Ng, v0 - o) / dot(Ng, d), with
+    Ng = (v1 - v0) x (v2 - v0) from the triangle's own edges (as Embree's robust mode does).
+
+    Woop et al.'s T / det computes t from the sheared vertices relative to the origin: its error
+    grows with the triangle's size over the hit distance (measured: up to ~1000 float32 ulps,
+    20 at the 99th percentile, for rays from just inside box.STL's large faces). The edges here
+    do not depend on the origin, so the error stays a few ulps; the watertight inside test is
+    unchanged (t only decides *where*, never *whether*). A ray parallel to the plane in this
+    arithmetic (dot(Ng, d) = 0) gets t = +inf (no hit)."""
+    z = ray.zero
+    e1 = tri[:, 1] - tri[:, 0]
+    e2 = tri[:, 2] - tri[:, 0]
+    ng = _cross(e1, e2, z)
+    num = _dot(ng, rel[:, 0], z)
+    den = _dot(ng, jnp.broadcast_to(ray.dir, ng.shape), z)
+    ok = den != 0
+    return jnp.where(ok, num / jnp.where(ok, den, jnp.ones_like(den)), jnp.inf)
+
 
 
 def triangles_moller_trumbore(ray: Ray, tri):

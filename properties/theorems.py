@@ -207,12 +207,34 @@ def _f64_hit(o, d, tri):
     return (e2 @ q) / det, u, (d @ q) / det
 
 
+def t_error_bound(o, d, tri, t64) -> float:
+    """How far a float32 t of the ray's crossing with ``tri``'s plane may be from the float64
+    one: T_TOLERANCE relative, or 8 float32 epsilons of the largest origin-relative vertex
+    coordinate, over the direction's component along the normal (what rounding the differences
+    v - o alone moves the plane by), whichever is larger. For hits at moderate distances this
+    is tighter than T_TOLERANCE; it grows only when the origin is near a large triangle."""
+    v = np.asarray(tri, np.float64) - np.asarray(o, np.float64)
+    d = np.asarray(d, np.float64)
+    n = np.cross(v[1] - v[0], v[2] - v[0])
+    cos = abs(n @ d) / max(np.linalg.norm(n), 1e-300)
+    eps = np.finfo(np.float32).eps / 2
+    return max(T_TOLERANCE * abs(t64), 8 * eps * float(np.abs(v).max()) / max(cos, 1e-300))
+
+
 def classify(o, d, tri_of, a_t, a_prim, b_t, b_prim):
     """Classify a disagreement between two closest hits (a: trail, b: Embree) on one ray:
-    "agree", "tie" (different primitives within T_TOLERANCE of the same t), "graze" (a hit
+    "agree" (the same primitive, t within T_TOLERANCE of Embree's or within
+    :func:`t_error_bound` of float64's), "tie" (different primitives within T_TOLERANCE of the
+    same t), "graze" (a hit
     within GRAZE of an edge or vertex in float64), or "mismatch"."""
     if a_prim == b_prim:
         if a_prim < 0 or abs(a_t - b_t) <= T_TOLERANCE * max(abs(b_t), 1e-30):
+            return "agree"
+        # a hit close to the origin next to a large triangle: t itself is ill-conditioned in
+        # float32 (both answers may be far from float64's); agree when trail's t is within the
+        # error float32 differences v - o allow (:func:`t_error_bound`) of the float64 t
+        t64 = _f64_hit(o, d, tri_of(a_prim))[0]
+        if abs(a_t - t64) <= t_error_bound(o, d, tri_of(a_prim), t64):
             return "agree"
         return "mismatch"
     hits = [(t, p) for t, p in ((a_t, a_prim), (b_t, b_prim)) if p >= 0]

@@ -69,32 +69,32 @@ def main(argv=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(17, 5))
-    for r in acc:
-        x = r["rays_per_s"]
-        mk = "o" if r["run"] == "float32" else "s"
-        for i, key in enumerate(("wrong_prim_rate", "t_ulps_p99")):
-            y = r.get(key)
-            if y is None or not x:
-                continue
-            ax[i].scatter([x], [y], marker=mk, color="C0" if r["run"] == "float32" else "C3")
-            ax[i].annotate(r["name"] + ("" if r["run"] == "float32" else " (x64)"), (x, y),
-                           fontsize=7, xytext=(3, 3), textcoords="offset points")
+    options = ("R(5)", "R(5)+MT", "R(5)+compressed", "R(5)+distance", "R(5)+parent", "F", "F+cull",
+               "R(5) f64 watertight", "R(5) f64 MT", "R(5) f32 watertight (x64 edges)", "embree")
+    wrong = max(r["wrong_prim_rate"] for r in acc)
+    fig, ax = plt.subplots(1, 2, figsize=(14, 5.2))
     for method, name in HARD.items():
         if method in hard and name in speed:
-            m, n = hard[method]
-            ax[2].scatter([speed[name]], [1e6 * m / n], color="C2")
-            ax[2].annotate(f"{method} ({name})", (speed[name], 1e6 * m / n), fontsize=8,
-                           xytext=(3, 3), textcoords="offset points")
-    titles = (f"wrong primitive vs float64 ({a.kind} rays)", f"t error p99, float32 ulps ({a.kind})",
-              "misses from inside closed meshes, per million\n(hard cases: vertices, edges, random; "
-              "all placements)")
-    for axis, title, lin in zip(ax, titles, (1e-6, 1.0, 1.0)):
+            m_, n_ = hard[method]
+            ax[0].scatter([speed[name]], [1e6 * m_ / n_], s=60, color="C2" if method != "embree" else "C1")
+            ax[0].annotate(f"{name} ({method}): {m_:,} of {n_:,}", (speed[name], 1e6 * m_ / n_),
+                           fontsize=8, xytext=(8, 10 if m_ == 0 else -14), textcoords="offset points")
+    markers = "ovs^D<>phX*P"
+    for i, r in enumerate(r for r in acc if r["name"] in options and r.get("t_ulps_p99") is not None):
+        f64 = r["run"] != "float32"
+        ax[1].scatter([r["rays_per_s"]], [r["t_ulps_p99"]], marker=markers[i % len(markers)], s=55,
+                      color=f"C{i % 10}", label=f"{r['name']}{' (x64 run)' if f64 else ''}: "
+                      f"{r['rays_per_s'] / 1e3:,.0f}k rays/s, p99 {r['t_ulps_p99']:.2f}")
+    ax[1].legend(fontsize=7, loc="center right")
+    ax[0].set_title("misses from inside closed meshes, per million rays (hard cases: rays at vertices,\n"
+                    "edge midpoints and random; torus, fandisk, box x 4 placements)", fontsize=9)
+    ax[1].set_title(f"t error, 99th percentile, float32 ulps of the float64 reference ({a.kind} rays);\n"
+                    f"wrong-primitive rate: {wrong:.0e} for every option", fontsize=9)
+    for axis, lin in zip(ax, (1.0, 0.5)):
         axis.set_xscale("log")
         axis.set_yscale("symlog", linthresh=lin)
-        axis.set_ylim(bottom=0)
-        axis.set_xlabel("rays / s")
-        axis.set_title(title, fontsize=9)
+        axis.set_ylim(bottom=-0.05 * lin)
+        axis.set_xlabel("rays / s (camera rays, one core; Embree one thread)")
         axis.grid(alpha=0.3)
     m = bench["machine"]
     fig.suptitle(f"speed against error: {bench['mesh']['name']}, width {bench['bvh']['width']}, "

@@ -65,6 +65,22 @@ def test_hard_case_theorem_fails_for_the_non_watertight_test():
         T.hard_cases_bit_identical(case, intersector="moller-trumbore")
 
 
+def test_classify_ill_conditioned_t_near_the_origin():
+    """Found by test_theorem_agrees_with_embree: a ray from 1.8e-4 before a torus triangle.
+    The exact t is 1.83467824e-4; trail said +83 float32 ulps, Embree -141: both within what
+    rounding v - o allows, and a t 1e-7 off is still a mismatch."""
+    from trail import scene
+
+    v, f = scene.load("torus")
+    v32 = v.astype(np.float32)
+    o = np.array([1.0480607748031616, 1.0205737352371216, -0.1868247240781784], np.float32)
+    d = np.array([0.07418246567249298, 0.9830993413925171, 0.16736969351768494], np.float32)
+    tri_of = lambda p: v32[f[p]]  # noqa: E731
+    assert T.classify(o, d, tri_of, 0.00018346903, 3359, 0.00018346577, 3359) == "agree"
+    assert T.classify(o, d, tri_of, 0.00018356903, 3359, 0.00018346577, 3359) == "mismatch"
+    assert T.t_error_bound(o, d, tri_of(3359), 0.00018346782) < 1e-7
+
+
 def test_classify_disagreements():
     tri = {0: np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1]], np.float32),
            1: np.array([[0, 0, 2], [1, 0, 2], [0, 1, 2]], np.float32),

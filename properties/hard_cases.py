@@ -56,15 +56,13 @@ def _choices(name, value, allowed, default):
 
 
 def _count_range(min_name, lo, max_name, hi, floor, ceil):
+    """:func:`properties.strategies._check_range`, for integers only."""
+    from .strategies import _check_range
+
     for name, v in ((min_name, lo), (max_name, hi)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
             raise TypeError(f"{name}={v!r} must be an integer")
-    if lo < floor:
-        raise ValueError(f"{min_name}={lo} is below the smallest allowed value {floor}")
-    if hi > ceil:
-        raise ValueError(f"{max_name}={hi} is above the largest allowed value {ceil}")
-    if lo > hi:
-        raise ValueError(f"{min_name}={lo} is larger than {max_name}={hi}")
+    _check_range(min_name, lo, max_name, hi, floor, ceil)
 
 
 # --------------------------------------------------------------------------------- meshes
@@ -317,13 +315,11 @@ def _hard_bvh(mesh: HardMesh, width: int):
     key = (mesh.name, mesh.placement, width)
     if key not in _BVH_CACHE:
         import trail
-        from trail.bvh import MAX_WIDTH, pad
 
-        from .strategies import MESH_BUCKET
+        from .strategies import mesh_layout
 
         bvh = trail.build(mesh.vertices, mesh.faces, width=width)
-        size = max(MESH_BUCKET, 1 << (max(bvh.num_nodes, bvh.num_triangles) - 1).bit_length())
-        _BVH_CACHE[key] = (bvh, pad(bvh, width=MAX_WIDTH, nodes=size, triangles=size))
+        _BVH_CACHE[key] = (bvh, mesh_layout(bvh))
     return _BVH_CACHE[key]
 
 

@@ -374,14 +374,19 @@ def _mesh_bvh(name: str, width: int):
     if key not in _MESH_CACHE:
         from trail import scene
 
-        from trail.bvh import pad
-
         v, f = scene.load(scene.scene_path(name))
         bvh = trail.build(v, f, width=width)
-        # one padded layout for every embedded mesh and width: one compiled traversal
-        size = max(MESH_BUCKET, 1 << (max(bvh.num_nodes, bvh.num_triangles) - 1).bit_length())
-        _MESH_CACHE[key] = (v, f, bvh, pad(bvh, width=MAX_WIDTH, nodes=size, triangles=size))
+        _MESH_CACHE[key] = (v, f, bvh, mesh_layout(bvh))
     return _MESH_CACHE[key]
+
+
+def mesh_layout(bvh):
+    """``bvh`` padded to the one layout every real-mesh case shares (16 wide, MESH_BUCKET rows
+    or the next power of two): one compiled traversal for all of them."""
+    from trail.bvh import pad
+
+    size = max(MESH_BUCKET, 1 << (max(bvh.num_nodes, bvh.num_triangles) - 1).bit_length())
+    return pad(bvh, width=MAX_WIDTH, nodes=size, triangles=size)
 
 
 MESH_BUCKET = 16384

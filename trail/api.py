@@ -114,7 +114,6 @@ def _check_record(record):
 def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, stats, record, lanes):
     lead = o.shape[:-1]
     flat = [x.reshape(-1, 3) for x in (o, d)] + [x.reshape(-1) for x in (tmin, tmax)]
-    n = flat[0].shape[0]
     dt = flat[0].dtype
     if algorithm == "brute":
         def one(o1, d1, tmin1, tmax1):
@@ -129,7 +128,7 @@ def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, sta
         else:
             kern = restart.kernel(bvh, capacity=k, cull=cull, intersector=intersector,
                                   query=query, record=record, dtype=dt)
-        if lanes == 0 or n <= lanes:
+        if lanes == 0:  # _run sets 0 when the call has no more rays than lanes
             tr = jax.vmap(lambda *r: lanes_.run_one(kern, intersect.make_ray(*r)))(*flat)
         else:
             tr = lanes_.run_pool(kern, intersect.make_ray, tuple(flat), lanes)

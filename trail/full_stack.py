@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import intersect, short_stack, visit
+from . import intersect, lanes, short_stack, visit
 from .bvh import BVH
 
 VISIT, POP, DONE = 0, 1, 2
@@ -36,8 +36,6 @@ def iteration_cap(bvh: BVH) -> int:
 
 def trace(bvh: BVH, ray: intersect.Ray, **config) -> Trace:
     """Trace one ray to the end; ``config`` as for :func:`kernel`."""
-    from . import lanes
-
     return lanes.run_one(kernel(bvh, dtype=ray.org.dtype, **config), ray)
 
 
@@ -45,8 +43,6 @@ def kernel(bvh: BVH, *, cull, intersector: str, query, record: int, dtype=jnp.fl
     """F as a one-ray :class:`trail.lanes.Kernel`. ``cull`` is a bool or a traced bool;
     ``query`` a name of visit.QUERIES or a traced index into it (see :func:`trail.visit.choice`);
     ``dtype`` the rays' float dtype."""
-    from . import lanes
-
     cap_stack = bvh.full_stack_size
     with_dist = cull is not False
     dt = jnp.dtype(dtype)

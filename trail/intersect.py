@@ -13,7 +13,10 @@ Rounding is named where it is handled:
   as :func:`box_entry` computes it (:func:`triangles` clamps it there, see
   :func:`clamp_to_entry`), so the cull test is conservative with respect to the triangle test by
   construction, whatever the triangle test's error (the ``2 gamma(3)`` slack alone is not enough:
-  on axis-aligned geometry the watertight test's t is up to ~1e-3 relative below the entry);
+  on axis-aligned geometry Woop's T / det was up to ~1e-3 relative below the entry);
+- the watertight test takes t from the plane through the triangle's own edges
+  (:func:`plane_distance`), whose error does not grow with the triangle's size over the hit
+  distance as T / det's does;
 - an edge function that comes out exactly zero is recomputed with its sign exact, in float32
   without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products),
   so a ray through a shared edge or vertex is decided consistently by all triangles around it;

@@ -39,17 +39,22 @@ def shard_rays(traversal, mesh: jax.sharding.Mesh, axis: str | None = None):
                              f"{axis!r}: pad them to a multiple of {size}")
         bounds = {name: b for name, b in (("tmin", tmin), ("tmax", tmax)) if b is not None}
         per_ray = {name: b for name, b in bounds.items() if getattr(b, "ndim", 0) == 1}
-        scalar = {name: b for name, b in bounds.items() if name not in per_ray}
+        scalar = tuple(sorted((name, float(b)) for name, b in bounds.items() if name not in per_ray))
+        put = functools.partial(jax.device_put, device=NamedSharding(mesh, P(axis)))
+        fn = _compiled(tuple(sorted(per_ray)), scalar, tuple(sorted(options.items())))
+        return fn(bvh, put(origins), put(directions), {k: put(v) for k, v in per_ray.items()})
 
+    @functools.lru_cache(maxsize=None)
+    def _compiled(per_ray, scalar, options):
+        """One jitted shard_map per call signature, so repeated calls reuse its compile."""
         def local(bvh, o, d, per):
-            return traversal(bvh, o, d, **per, **scalar, **options)
+            return traversal(bvh, o, d, **per, **dict(scalar), **dict(options))
 
         rays = P(axis)
         # check_vma=False: the traversal's loop state starts device-invariant (empty stacks,
         # no hit) and becomes per-device; each shard is independent, nothing is reduced
-        fn = jax.shard_map(local, mesh=mesh, in_specs=(P(), rays, rays, {k: rays for k in per_ray}),
-                           out_specs=rays, check_vma=False)
-        put = functools.partial(jax.device_put, device=NamedSharding(mesh, rays))
-        return jax.jit(fn)(bvh, put(origins), put(directions), {k: put(v) for k, v in per_ray.items()})
+        specs = (P(), rays, rays, {k: rays for k in per_ray})
+        return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=rays,
+                                     check_vma=False))
 
     return wrapped

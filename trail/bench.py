@@ -343,6 +343,12 @@ def resolve_batch(batch, rays: int) -> int:
     return min(int(batch), rays)
 
 
+def split_rays(o, d, tmax, size: int) -> list:
+    """(o, d, tmax) cut into consecutive calls of ``size`` rays (tmax may be None)."""
+    return [(o[i:i + size], d[i:i + size], None if tmax is None else tmax[i:i + size])
+            for i in range(0, o.shape[0], size)]
+
+
 def batched_call(cfg: Config, bvh, chunks, query: str, *, stats: bool = False, lanes=None):
     """``trail_call`` on each (o, d, tmax) of ``chunks``; returns the list of Hits."""
     return [trail_call(cfg, bvh, o, d, tmax, query, stats=stats, lanes=lanes) for o, d, tmax in chunks]
@@ -511,8 +517,7 @@ def _x64_worker(src: str, dst: str) -> None:
             tmax = None if tmax_np is None else jnp.asarray(tmax_np, dt)
             n = o.shape[0]
             b = n if batch <= 0 else min(batch, n)
-            chunks = [(o[i:i + b], d[i:i + b], None if tmax is None else tmax[i:i + b])
-                      for i in range(0, n, b)]
+            chunks = split_rays(o, d, tmax, b)
 
             def one(bvh, o, d, tmax, kk=kk, isect=isect):
                 if kind == "shadow":
@@ -651,11 +656,8 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
         o, d = jnp.asarray(rs.origins, dt), jnp.asarray(rs.directions, dt)
         tmax = None if rs.tmax is None else jnp.asarray(rs.tmax, dt)
         jax.block_until_ready((o, d, tmax))
-        chunks = [(o[i:i + batch], d[i:i + batch], None if tmax is None else tmax[i:i + batch])
-                  for i in range(0, rays, batch)]
-        lock_chunks = [(o[i:i + LOCKSTEP_BATCH], d[i:i + LOCKSTEP_BATCH],
-                        None if tmax is None else tmax[i:i + LOCKSTEP_BATCH])
-                       for i in range(0, rays, LOCKSTEP_BATCH)]
+        chunks = split_rays(o, d, tmax, batch)
+        lock_chunks = split_rays(o, d, tmax, LOCKSTEP_BATCH)
         jax.block_until_ready((chunks, lock_chunks))
         rows, hits[kind] = {}, {}
         for cfg in configurations(ks, rs.query, brute=brute, variants=variants):

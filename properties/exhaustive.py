@@ -412,10 +412,17 @@ class Bucket(NamedTuple):
     record: int
 
 
-def bucket_of(bounds: Bounds) -> Bucket:
-    ls = [layout(s) for s in shapes(bounds)]
-    return Bucket(bounds.max_width, max(l.nodes for l in ls), max(l.rows for l in ls),
-                  bounds.max_depth, bounds.max_triangles, 2 * bounds.max_leaves + 2)
+def bucket_of(bounds: Bounds, width: Optional[int] = None) -> Bucket:
+    """The bucket that holds every shape of ``bounds`` (``width``: every shape of that width,
+    in arrays exactly that wide, which :func:`prove` uses: one compiled program per width, the
+    trail's N a constant in it, as in trail's own traversals)."""
+    ls = [layout(s) for s in shapes(bounds) if width is None or len(s) == width]
+    if not ls:
+        raise ValueError(f"width={width} is outside the bounds' widths "
+                         f"{bounds.min_width}...{bounds.max_width}")
+    return Bucket(bounds.max_width if width is None else int(width), max(l.nodes for l in ls),
+                  max(l.rows for l in ls), bounds.max_depth, bounds.max_triangles,
+                  2 * bounds.max_leaves + 2)
 
 
 class Batch(NamedTuple):
@@ -621,12 +628,16 @@ class KernelTraversal:
 
         label = harness._VARIANT[0] if self.label is None else self.label
         n = len(batch.width)
+        # every tree exactly as wide as the bucket: N is a constant of the program (the
+        # production path); otherwise N is traced, as in properties.harness
+        static_width = bool((np.asarray(batch.width) == bucket.width).all())
         out = []
         for start in range(0, n, self.chunk):
             idx = np.arange(start, min(n, start + self.chunk))
             part = take(batch, np.concatenate([idx, np.zeros(self.chunk - len(idx), np.int64)]))
             res = _program(part.lo, part.hi, part.kind, part.index, part.count, part.tri,
-                           part.prim, part.width, ks=tuple(ks), bucket=bucket, label=label)
+                           part.prim, part.width, ks=tuple(ks), bucket=bucket, label=label,
+                           static_width=static_width)
             out.append(_to_numpy(res, len(idx)))
         return Results(*(Runs(*(np.concatenate([getattr(getattr(o, r), f) for o in out])
                                 for f in Runs._fields)) for r in Results._fields))
@@ -755,10 +766,11 @@ def _to_numpy(res, n) -> Results:
     return Results(runs(brute, True), runs(full), runs(restart))
 
 
-@functools.partial(jax.jit, static_argnames=("ks", "bucket", "label"))
-def _program(lo, hi, kind, index, count, tri, prim, width, *, ks, bucket, label):
+@functools.partial(jax.jit, static_argnames=("ks", "bucket", "label", "static_width"))
+def _program(lo, hi, kind, index, count, tri, prim, width, *, ks, bucket, label, static_width=False):
     """``label`` only names the compile (a planted fault compiles under its own, see
-    properties.harness.compiled_as)."""
+    properties.harness.compiled_as). ``static_width``: every tree is ``bucket.width`` wide, and
+    R(k)'s trail takes N from the BVH (a constant) instead of the traced ``width``."""
     del label
     nk = len(ks)
     r_k = jnp.repeat(jnp.asarray(ks, jnp.int32), 9)
@@ -777,7 +789,8 @@ def _program(lo, hi, kind, index, count, tri, prim, width, *, ks, bucket, label)
         full = jax.vmap(lambda c, q: full_stack.trace(
             bvh, ray, cull=c, intersector="watertight", query=q, record=bucket.record))(f_cull, f_query)
         rs = jax.vmap(lambda k, c, q: restart.trace(
-            bvh, ray, capacity=max(ks), k=k, width=width, cull=c, intersector="watertight",
+            bvh, ray, capacity=max(ks), k=k, width=None if static_width else width, cull=c,
+            intersector="watertight",
             query=q, record=bucket.record))(r_k, r_cull, r_query)
         full = jax.tree_util.tree_map(lambda x: x.reshape((2, 3) + x.shape[1:]), full)
         rs = jax.tree_util.tree_map(lambda x: x.reshape((nk, 3, 3) + x.shape[1:]), rs)
@@ -820,23 +833,33 @@ def _same_hit(a: Runs, b: Runs):
     return ok
 
 
-def _seq_mask(leaves, n):
-    """Bitmask (uint64) of the leaf ids in each record, and whether each record is valid."""
+# leaf id -> its bit in a record's set; every id outside 0 ... 62 (never a row of a bounded
+# tree: rows <= 48) shares bit 63, so an out-of-range id is in no set F's or R's ids can match
+_BIT = np.concatenate([np.uint64(1) << np.arange(63, dtype=np.uint64), [np.uint64(1) << np.uint64(63)]])
+
+
+def _valid(leaves, n):
     cap = leaves.shape[-1]
-    valid = np.arange(cap) < np.minimum(n, cap)[..., None]
-    ids = np.where(valid, leaves, 0).astype(np.uint64)
-    bits = np.where(valid, np.uint64(1) << ids, np.uint64(0))
-    return np.bitwise_or.reduce(bits, axis=-1), valid
+    return np.arange(cap, dtype=np.int32) < np.minimum(n, cap)[..., None]
+
+
+def _seq_mask(leaves, n):
+    """Bitmask (uint64) of the leaf ids in each record, and whether each record entry is valid."""
+    valid = _valid(leaves, n)
+    ids = np.where((leaves >= 0) & (leaves < 63), leaves, 63)
+    bits = np.where(valid, _BIT[ids], np.uint64(0))
+    mask = bits[..., 0].copy()
+    for i in range(1, bits.shape[-1]):  # an OR over a short last axis: faster unrolled
+        mask |= bits[..., i]
+    return mask, valid
 
 
 def _twice(leaves, n):
-    """A leaf twice in the record (or a record that overflowed, which implies it: the capacity
-    is twice the leaves a tree can have)."""
+    """A leaf twice in the record (fewer distinct ids than valid entries), or a record that
+    overflowed, which implies it: the capacity is twice the leaves a tree can have."""
     cap = leaves.shape[-1]
-    _, valid = _seq_mask(leaves, n)
-    eq = (leaves[..., :, None] == leaves[..., None, :]) & valid[..., :, None] & valid[..., None, :]
-    eq &= ~np.eye(cap, dtype=bool)
-    return eq.any(axis=(-1, -2)) | (n > cap)
+    mask, valid = _seq_mask(leaves, n)
+    return (np.bitwise_count(mask) < valid.sum(axis=-1)) | (n > cap)
 
 
 def _subsequence(r_leaves, r_n, f_leaves, f_n, rows):
@@ -856,8 +879,7 @@ def _subsequence(r_leaves, r_n, f_leaves, f_n, rows):
 
 
 def _same_record(a_leaves, a_n, b_leaves, b_n):
-    _, va = _seq_mask(a_leaves, a_n)
-    return (a_n == b_n) & ((a_leaves == b_leaves) | ~va).all(axis=-1)
+    return (a_n == b_n) & ((a_leaves == b_leaves) | ~_valid(a_leaves, a_n)).all(axis=-1)
 
 
 def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False,
@@ -1070,37 +1092,72 @@ def plan(bounds: Bounds, batch: int = 8192) -> list:
     return out
 
 
-def _run_batch(traversal, batch_shapes, bounds: Bounds, bucket: Bucket, ks) -> dict:
-    """Realise, trace and check one batch; a picklable summary (what :func:`prove` merges):
-    per shape its row key, configurations and judged counts, and per failing theorem its
-    smallest failing configuration of the batch."""
-    t1, c1 = time.time(), time.process_time()
+class Traced(NamedTuple):
+    """One batch realised and traced (:func:`_trace_batch`), not yet judged."""
+
+    meta: list  # [(shape, Geometry)] in batch order
+    groups: list  # [(shape indices of one width, Batch, Results)]
+    start: tuple  # (wall, CPU) time when the batch began
+
+
+def _trace_batch(traversal, batch_shapes, bounds: Bounds, buckets: dict, ks) -> Traced:
+    """Realise and trace one batch, its shapes of each width in their width's bucket
+    (``buckets``: width -> :class:`Bucket`)."""
+    start = time.time(), time.process_time()
     meta = [(s, geometries(layout(s).skeleton, bounds.values, bounds.prim_orders)) for s in batch_shapes]
-    bt = concat([realise(s, g, bounds.values, bucket) for s, g in meta])
-    res = traversal(bt, bucket, ks)
-    fails, seen = check(res, bt, ks, judged=True, t_tolerance=getattr(traversal, "t_tolerance", 0.0))
-    if getattr(traversal, "variants", None) is not None:  # [cull, query] it declares
-        fails = {t: m & traversal.variants for t, m in fails.items()}
-    which = np.repeat(np.arange(len(meta)), [len(g.order) for _, g in meta])
-    offset = np.cumsum([0] + [len(g.order) for _, g in meta])
-    used = np.concatenate([g.used for _, g in meta])
-    per_shape = [((len(s), _leaf_slots(s)), len(g.order),
-                  {t: int(seen[t][offset[mi]:offset[mi + 1]].sum()) for t in THEOREMS})
-                 for mi, (s, g) in enumerate(meta)]
-    failing = {}
-    for t in THEOREMS:
-        f = fails[t].any(axis=(1, 2, 3))
-        if not f.any():
-            continue
-        cand = np.flatnonzero(f)
-        best = int(cand[np.lexsort((cand, used[cand], which[cand]))[0]])
-        j = best - int(offset[which[best]])
-        ki, ci, qi = (int(x) for x in np.argwhere(fails[t][best])[0])
-        failing[t] = (int(which[best]), int(used[best]), j, ki, ci, qi,
-                      _results_of(res, best, ki, ci, qi, ks))
-    return {"n": len(bt.width), "per_shape": per_shape, "seconds": time.time() - t1,
-            "cpu": time.process_time() - c1,
-            "judged": {t: int(seen[t].sum()) for t in THEOREMS}, "failing": failing}
+    by_width = {}
+    for i, (s, _) in enumerate(meta):
+        by_width.setdefault(len(s), []).append(i)
+    groups = []
+    for w in sorted(by_width):
+        idxs, bucket = by_width[w], buckets[w]
+        bt = concat([realise(meta[i][0], meta[i][1], bounds.values, bucket) for i in idxs])
+        groups.append((idxs, bt, traversal(bt, bucket, ks)))
+    return Traced(meta, groups, start)
+
+
+def _judge_batch(traced: Traced, traversal, ks) -> dict:
+    """Check a traced batch; a picklable summary (what :func:`prove` merges): per shape its
+    row key, configurations and judged counts, and per failing theorem its smallest failing
+    configuration of the batch, ranked (shape in the batch, distance values used,
+    configuration of the shape)."""
+    meta = traced.meta
+    per_shape = [None] * len(meta)
+    judged = {t: 0 for t in THEOREMS}
+    failing, n = {}, 0
+    for idxs, bt, res in traced.groups:
+        n += len(bt.width)
+        fails, seen = check(res, bt, ks, judged=True, t_tolerance=getattr(traversal, "t_tolerance", 0.0))
+        if getattr(traversal, "variants", None) is not None:  # [cull, query] it declares
+            fails = {t: m & traversal.variants for t, m in fails.items()}
+        sizes = [len(meta[i][1].order) for i in idxs]
+        which = np.repeat(np.asarray(idxs), sizes)  # the shape's place in the batch
+        offset = np.cumsum([0] + sizes)
+        used = np.concatenate([meta[i][1].used for i in idxs])
+        for gi, i in enumerate(idxs):
+            s, g = meta[i]
+            per_shape[i] = ((len(s), _leaf_slots(s)), len(g.order),
+                            {t: int(seen[t][offset[gi]:offset[gi + 1]].sum()) for t in THEOREMS})
+        for t in THEOREMS:
+            judged[t] += int(seen[t].sum())
+            f = fails[t].any(axis=(1, 2, 3))
+            if not f.any():
+                continue
+            cand = np.flatnonzero(f)
+            best = int(cand[np.lexsort((cand, used[cand], which[cand]))[0]])
+            j = best - int(offset[idxs.index(int(which[best]))])
+            rank = (int(which[best]), int(used[best]), j)
+            if t in failing and failing[t][:3] <= rank:
+                continue
+            ki, ci, qi = (int(x) for x in np.argwhere(fails[t][best])[0])
+            failing[t] = (*rank, ki, ci, qi, _results_of(res, best, ki, ci, qi, ks))
+    return {"n": n, "per_shape": per_shape, "seconds": time.time() - traced.start[0],
+            "cpu": time.process_time() - traced.start[1], "judged": judged, "failing": failing}
+
+
+def _run_batch(traversal, batch_shapes, bounds: Bounds, buckets: dict, ks) -> dict:
+    """Realise, trace and check one batch: :func:`_judge_batch`'s summary."""
+    return _judge_batch(_trace_batch(traversal, batch_shapes, bounds, buckets, ks), traversal, ks)
 
 
 _WORKER = {}
@@ -1134,7 +1191,7 @@ def prove(bounds: Bounds, *, traversal=None, stop_at_first: bool = True, progres
     workers = int(workers)
     if workers < 1:
         raise ValueError(f"workers={workers} must be >= 1")
-    bucket = bucket_of(bounds)
+    buckets = {w: bucket_of(bounds, w) for w in range(bounds.min_width, bounds.max_width + 1)}
     ks = bounds.ks
     total = count(bounds) if limit is None else min(limit, count(bounds))
     judged = {t: 0 for t in THEOREMS}
@@ -1171,16 +1228,30 @@ def prove(bounds: Bounds, *, traversal=None, stop_at_first: bool = True, progres
         return (found and stop_at_first) or (limit is not None and state["done"] >= limit)
 
     if workers == 1:
-        for bs in batches:
-            if merge(bs, _run_batch(traversal, bs, bounds, bucket, ks)):
-                break
+        # a pipeline of two: the next batch traces (XLA's threads) while a thread checks this
+        # one (numpy), so neither waits for the other; merged in batch order, as below
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(1) as judge:
+            pending, last = None, time.time()
+            for bs in batches + [None]:
+                job = None if bs is None else judge.submit(
+                    _judge_batch, _trace_batch(traversal, bs, bounds, buckets, ks), traversal, ks)
+                if pending is not None:
+                    s = pending[1].result()
+                    s["seconds"], last = time.time() - last, time.time()  # its share of the wall
+                    if merge(pending[0], s):
+                        if job is not None:
+                            job.cancel()
+                        break
+                pending = (bs, job)
     else:
         import multiprocessing as mp
 
         # imap keeps batch order; terminate() stops the batches still running past the stop
         pool = mp.get_context("spawn").Pool(workers, _worker_init, (traversal,))
         try:
-            jobs = pool.imap(_worker_batch, [(bs, bounds, bucket, ks) for bs in batches], chunksize=1)
+            jobs = pool.imap(_worker_batch, [(bs, bounds, buckets, ks) for bs in batches], chunksize=1)
             for bs, s in zip(batches, jobs):
                 if merge(bs, s):
                     break

@@ -259,6 +259,31 @@ def test_real_kernels_pass_and_the_checks_can_fail():
     assert X.check(bad, batch, CI.ks)["visit_sets"][i, 0, 0, 0]
 
 
+def test_one_program_per_width_gives_the_traced_width_programs_bits():
+    """trail prove runs each width in its own bucket, N a constant of the program (trail's own
+    traversals' path); the harness traces N over trees padded to the widest. Every width-2
+    configuration of the tiny bounds gives the same results in both, field for field (t, u, v
+    as bits), except where a cap would differ (none is reached)."""
+    b2, wide = X.bucket_of(TINY, 2), X.bucket_of(TINY)
+    assert (b2.width, wide.width) == (2, 3) and b2.nodes <= wide.nodes
+    shapes = [s for s in X.shapes(TINY) if len(s) == 2]
+    geos = [X.geometries(X.layout(s).skeleton, TINY.values, TINY.prim_orders) for s in shapes]
+    static, traced = (X.KernelTraversal()(X.concat([X.realise(s, g, TINY.values, bk) for s, g in zip(shapes, geos)]),
+                                          bk, TINY.ks) for bk in (b2, wide))
+    n = sum(len(g.order) for g in geos)
+    assert n > 1000
+    for which in X.Results._fields:
+        a, b = getattr(static, which), getattr(traced, which)
+        for f in X.Runs._fields:
+            x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+            if x.dtype == np.float32:
+                x, y = x.view(np.uint32), y.view(np.uint32)
+            assert x.shape[0] == n and np.array_equal(x, y), (which, f)
+    assert not static.restart.exhausted.any() and static.restart.restarts.any()
+    with pytest.raises(ValueError, match="width=5"):
+        X.bucket_of(TINY, 5)
+
+
 # ------------------------------------------------------------------------- planted faults
 
 @pytest.mark.parametrize("mutant", sorted(MUTANTS))

@@ -79,8 +79,9 @@ def test_padding_same_bits_on_bunny(width):
         ("restart", 0, "all", lambda: trail.all_hits(bvh, o, d, stack_size=0, stats=True)))
     # the deeper width-2 tree (depth padding within its trail words) on R(5) and F; the queries,
     # leading shapes and the compressed format at width 6 (each path is a compile of its own)
+    refs = {}
     for algorithm, k, query, public in paths if width == 6 else paths[:2]:
-        ref = unpadded(bvh, o, d, t0, t1, algorithm=algorithm, k=k, query=query)
+        ref = refs[algorithm, k, query] = unpadded(bvh, o, d, t0, t1, algorithm=algorithm, k=k, query=query)
         got = public()
         assert_same_bits(got, ref)
         assert not np.asarray(got.stats.exhausted).any()
@@ -89,7 +90,9 @@ def test_padding_same_bits_on_bunny(width):
     # a leading shape [3, 100] and the compressed format go through the same buckets
     got = trail.closest_hit(bvh, o.reshape(3, 100, 3), d.reshape(3, 100, 3), stack_size=5)
     assert got.t.shape == (3, 100) and got.prim.dtype == jnp.int32
-    np.testing.assert_array_equal(np.asarray(got.prim).ravel(), np.asarray(ref.prim))
+    r5 = refs["restart", 5, "closest"]
+    np.testing.assert_array_equal(np.asarray(got.prim).ravel(), np.asarray(r5.prim))
+    np.testing.assert_array_equal(np.asarray(got.t).ravel().view(np.uint32), np.asarray(r5.t).view(np.uint32))
     c = compress(bvh)
     assert buckets.bucket(c).num_nodes == next_bucket(c.num_nodes)
     assert_same_bits(trail.closest_hit(c, o, d, stack_size=5, stats=True),

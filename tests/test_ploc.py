@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trail
-from properties import strategies
+from properties import harness, strategies
 from trail import scene
 from trail.bvh import LEAF
 
@@ -168,6 +168,8 @@ def test_property_ploc_tree_gives_brute_force_bits(n, width, k, max_leaf, data):
     tri, _ = data.draw(strategies.triangle_sets(n, scale=scale), label="triangles")
     bvh = tb.build_from_triangles(tri, width, max_leaf=max_leaf, method="ploc")
     o, d, t0, t1, _ = data.draw(strategies.ray_sets(bvh, max_rays=12), label="rays")
-    ref = trail.closest_hit_brute_force(bvh, o, d, tmin=t0, tmax=t1)
-    same_bits(trail.closest_hit(bvh, o, d, stack_size=k, tmin=t0, tmax=t1), ref)
-    same_bits(trail.closest_hit_full_stack(bvh, o, d, tmin=t0, tmax=t1), ref)
+    # the harness's programs (N and k traced: a handful of compiles for every width); the
+    # public functions on PLOC trees: test_build.py's builder tests
+    ref = harness.trace(bvh, o, d, algorithm="brute", tmin=t0, tmax=t1)
+    same_bits(harness.trace(bvh, o, d, algorithm="restart", k=k, tmin=t0, tmax=t1), ref)
+    same_bits(harness.trace(bvh, o, d, algorithm="full", tmin=t0, tmax=t1), ref)

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trail
-from properties import strategies
+from properties import harness, strategies
 from trail import buckets
 from trail.topology import from_topology
 
@@ -74,10 +74,12 @@ def test_refit_property_matches_brute_force(case, seed, size, data):
     trail.validate(r)
     o, d, t0, t1, _ = data.draw(strategies.ray_sets(r, max_rays=12), label="rays for the moved BVH")
     # the reference BVH comes from the topology (any scale), not from refit's own triangles
-    ref = trail.closest_hit_brute_force(from_topology(case.tree, moved, width=case.width), o, d,
-                                        tmin=t0, tmax=t1)
-    same_bits(trail.closest_hit(r, o, d, stack_size=case.k, tmin=t0, tmax=t1), ref)
-    same_bits(trail.closest_hit_full_stack(r, o, d, tmin=t0, tmax=t1), ref)
+    # (the harness's programs, N and k traced: a handful of compiles for every tree; the public
+    # functions on refit BVHs: the tests above)
+    ref = harness.trace(from_topology(case.tree, moved, width=case.width), o, d, algorithm="brute",
+                        tmin=t0, tmax=t1)
+    same_bits(harness.trace(r, o, d, algorithm="restart", k=case.k, tmin=t0, tmax=t1), ref)
+    same_bits(harness.trace(r, o, d, algorithm="full", tmin=t0, tmax=t1), ref)
 
 
 BAD = [

@@ -64,6 +64,10 @@ MAX_BINS = 1024
 # margins of 17x and 170,000x. The property harness judges float32 answers inside this range.
 FLOAT32_RANGE = (1e-15, 1e15)
 SPAN = 4.0  # exceeds the spread of coordinates normalised to the root box, all in [-1, 1]
+# items per run of whole nodes in a level of binary_sah (trail.build._split_level): the run's
+# swept areas are one array, shifted node by node by SPAN, and those shifts round, so the
+# compiled loop (trail.build_kernels) follows the same runs
+SPLIT_CHUNK = 1 << 14
 
 
 # ---------------------------------------------------------------------------------------------
@@ -123,8 +127,9 @@ class BinaryTree:
         return self.left < 0
 
 
-def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16) -> BinaryTree:
-    """Binned-SAH binary BVH over primitive boxes lo, hi [P, 3] (finite, float64).
+def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16, compiled: bool = True) -> BinaryTree:
+    """Binned-SAH binary BVH over primitive boxes lo, hi [P, 3] (finite; float32 boxes are
+    exact in float64 and give the tree of their float64 values).
 
     Every node with more than ``max_leaf`` primitives is split; a node with at most
     ``max_leaf`` becomes a leaf unless the best split is cheaper by the SAH (traversal cost
@@ -134,16 +139,34 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16) -> BinaryTree:
     coincide is split at its middle primitive. The SAH works on coordinates normalised to the
     root box; the returned node boxes are exact unions of the input boxes. Deterministic: the
     result is a pure function of the input.
+
+    ``compiled``: run the level loop as compiled code (:func:`trail.build_kernels.levels`, numba),
+    about 20x as fast; ``False`` runs it as numpy arrays over each level's nodes, the reference
+    that the compiled loop equals field for field (``tests/test_build_kernels.py``).
     """
-    lo = np.ascontiguousarray(lo, np.float64)
-    hi = np.ascontiguousarray(hi, np.float64)
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    if lo.dtype != np.float32 or hi.dtype != np.float32:  # float32 boxes are read as float64
+        lo, hi = lo.astype(np.float64), hi.astype(np.float64)
+    lo, hi = np.ascontiguousarray(lo), np.ascontiguousarray(hi)
     p = lo.shape[0]
     perm = np.arange(p, dtype=np.int64)
     if p == 0:
         z, e = np.zeros((0, 3)), np.zeros(0, np.int64)
         return BinaryTree(z, z, e, e, e, e, perm, 0)
-    mid = 0.5 * (lo.min(axis=0) + hi.max(axis=0))
-    half = 0.5 * float((hi.max(axis=0) - lo.min(axis=0)).max()) or 1.0
+    low = lo.min(axis=0).astype(np.float64)  # (exact: min and max of float32 values)
+    high = hi.max(axis=0).astype(np.float64)
+    mid = 0.5 * (low + high)
+    half = 0.5 * float((high - low).max()) or 1.0
+    if compiled:
+        from . import build_kernels
+
+        geom = build_kernels.geometry(lo, hi, mid, half)
+        left, right, start, count, perm, per_level = build_kernels.levels(
+            geom, max_leaf, bins, SPAN, SPLIT_CHUNK)
+        box_lo, box_hi = build_kernels.node_boxes(lo, hi, left, right, start, count, perm)
+        return BinaryTree(box_lo, box_hi, left, right, start, count, perm,
+                          levels=int(per_level.size))
+    lo, hi = lo.astype(np.float64), hi.astype(np.float64)
     # the open nodes of one level, in perm order: rows seg_start ... + seg_count of perm;
     # their primitives' ids, and normalised box lo, -hi and centroid [9, n], grouped by node
     items = perm.copy()
@@ -561,7 +584,7 @@ def _node_boxes(lo, hi, tree, levels):
     return box_lo, box_hi
 
 
-def _split_level(items, geom, counts, max_leaf, bins, chunk=1 << 14):
+def _split_level(items, geom, counts, max_leaf, bins, chunk=None):
     """Decide and perform the splits of one level's open nodes.
 
     ``items`` [n] primitive ids and ``geom`` [9, n] their normalised lo, -hi, centroid, grouped
@@ -572,6 +595,7 @@ def _split_level(items, geom, counts, max_leaf, bins, chunk=1 << 14):
     triangles); nodes are independent, so the result does not depend on the chunking beyond
     the rounding in :func:`_running_area`.
     """
+    chunk = SPLIT_CHUNK if chunk is None else chunk
     ends = np.cumsum(counts)
     cuts = np.searchsorted(ends, np.arange(chunk, ends[-1], chunk), side="left") + 1
     cuts = np.unique(np.concatenate(([0], cuts[cuts < counts.size], [counts.size])))
@@ -710,7 +734,7 @@ class WideTree:
     depth: int
 
 
-def collapse(binary: BinaryTree, width: int) -> WideTree:
+def collapse(binary: BinaryTree, width: int, *, compiled: bool = True) -> WideTree:
     """Collapse a binary tree into a ``width``-wide tree (greedy, by surface area).
 
     Each wide node stands for one binary interior node and starts with its two children; while
@@ -719,6 +743,10 @@ def collapse(binary: BinaryTree, width: int) -> WideTree:
     slot. The remaining interior children become the next level of wide nodes, numbered in
     breadth-first order (children follow parents). A binary tree that is a single leaf becomes a
     root holding that leaf in slot 0; an empty one an all-EMPTY root.
+
+    ``compiled``: expand the wide nodes one after another in compiled code
+    (:func:`trail.build_kernels.collapse`); ``False``: a level of them at a time as numpy arrays,
+    the reference it equals field for field (``tests/test_build_kernels.py``).
     """
     width = _check_width(width)
     if binary.num_nodes == 0:
@@ -728,6 +756,13 @@ def collapse(binary: BinaryTree, width: int) -> WideTree:
     interior = binary.left >= 0
     # the area of every binary interior node, -inf for a leaf: what the expansion compares
     open_area = np.where(interior, surface_area(binary.lo, binary.hi), -np.inf)
+    if compiled and interior[0]:
+        from . import build_kernels
+
+        lo, hi, kind, index, count, depth = build_kernels.collapse(
+            binary.left, binary.right, binary.start, binary.count, open_area, binary.lo,
+            binary.hi, width)
+        return WideTree(lo, hi, kind, index, count, int(depth))
     if interior[0]:
         slots = _expand(binary, open_area, np.zeros(1, np.int64), width)
     else:  # a single leaf
@@ -821,8 +856,9 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
         raise ValueError(f"method={method!r} is not one of {', '.join(map(repr, METHODS))}")
     v = _check_vertices(vertices, dtype)
     f = _check_faces(faces, v.shape[0])
-    tri = v[f]  # [F, 3, 3] dtype
-    lo, hi = tri.min(axis=1), tri.max(axis=1)  # exact in their own dtype
+    from . import build_kernels
+
+    tri, lo, hi = build_kernels.triangles(v, f)  # v[f] [F, 3, 3], its boxes: exact in dtype
     _check_range(lo, hi, dtype)
     if method == "morton":
         binary = binary_morton(lo, hi, max_leaf=max_leaf)
@@ -833,8 +869,7 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
     wide = None if binary is None else collapse(binary, width)
     if method != "morton" and (wide is None or wide.depth > max_depth(width)):
         # "sah", or a PLOC tree too deep for the restart trail: the binned SAH instead
-        binary = binary_sah(lo.astype(np.float64), hi.astype(np.float64), max_leaf=max_leaf,
-                            bins=bins)
+        binary = binary_sah(lo, hi, max_leaf=max_leaf, bins=bins)
         wide = collapse(binary, width)
     check_depth(wide.depth, width)
     lo, hi = round_outward(wide.lo, wide.hi, dtype)

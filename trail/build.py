@@ -87,6 +87,8 @@ def round_outward(lo, hi, dtype):
     lo64, hi64 = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     with np.errstate(over="ignore"):
         lo_d, hi_d = lo64.astype(dtype), hi64.astype(dtype)
+    if np.array_equal(lo_d, lo64) and np.array_equal(hi_d, hi64):
+        return lo_d, hi_d  # exact (as every box of build(): unions of dtype vertices)
     down = lo_d.astype(np.float64) > lo64
     up = hi_d.astype(np.float64) < hi64
     lo_d[down] = np.nextafter(lo_d[down], dtype(-np.inf))

@@ -253,6 +253,15 @@ def validate(bvh: BVH) -> None:
 
 
 
+def _slot_union(boxes, op):
+    """op (np.minimum or np.maximum) over the slots of boxes [c, N, 3] -> [c, 3], slot by slot:
+    faster than a reduction over the short slot axis."""
+    out = boxes[:, 0].copy()
+    for s in range(1, boxes.shape[1]):
+        op(out, boxes[:, s], out=out)
+    return out
+
+
 def _extremes(box):
     """Per slot, the smallest and the largest of a box corner's 3 coordinates [M, N] (NaN when
     one is NaN): elementwise over the axes, which is faster than a reduction over a length-3
@@ -311,8 +320,8 @@ def _check_levels(kind, index, count, lo, hi, tri, n, m, p):
                 i, s = np.argwhere(is_node)[j]
                 raise InvalidBVH(f"node {child[j]} (child of node {frontier[i]} slot {s}) has no children")
             # EMPTY slots hold +inf / -inf (checked): the union of a node's slots is its children's
-            inner_lo = np.take(lo, child, axis=0).min(axis=1)
-            inner_hi = np.take(hi, child, axis=0).max(axis=1)
+            inner_lo = _slot_union(np.take(lo, child, axis=0), np.minimum)
+            inner_hi = _slot_union(np.take(hi, child, axis=0), np.maximum)
             at = parents * n + np.nonzero(is_node)[1]  # the parents' slots, as rows of [M * N, 3]
             outer_lo, outer_hi = np.take(lo.reshape(-1, 3), at, axis=0), np.take(hi.reshape(-1, 3), at, axis=0)
             out = (inner_lo < outer_lo) | (inner_hi > outer_hi)
@@ -356,11 +365,12 @@ def _check_levels(kind, index, count, lo, hi, tri, n, m, p):
     v = tri if tiled else np.compress(used, tri, axis=0)  # the rows in leaves, in row order
     blo = np.repeat(np.take(lo.reshape(-1, 3), node * n + slot, axis=0), cnt, axis=0)
     bhi = np.repeat(np.take(hi.reshape(-1, 3), node * n + slot, axis=0), cnt, axis=0)
-    vlo = np.minimum(np.minimum(v[:, 0], v[:, 1]), v[:, 2])  # [R, 3]: each triangle's box
-    vhi = np.maximum(np.maximum(v[:, 0], v[:, 1]), v[:, 2])
-    out = (vlo < blo) | (vhi > bhi)
-    bad = out[:, 0] | out[:, 1] | out[:, 2]
-    if bad.any():
+    # every vertex inside its leaf's box: one pass over all of them, rows only on a failure
+    if (v < blo[:, None]).any() or (v > bhi[:, None]).any():
+        vlo = np.minimum(np.minimum(v[:, 0], v[:, 1]), v[:, 2])  # [R, 3]: each triangle's box
+        vhi = np.maximum(np.maximum(v[:, 0], v[:, 1]), v[:, 2])
+        out = (vlo < blo) | (vhi > bhi)
+        bad = out[:, 0] | out[:, 1] | out[:, 2]
         j = np.repeat(np.arange(node.size), cnt)[int(np.flatnonzero(bad)[0])]
         vs = tri[first[j]:first[j] + cnt[j]].reshape(-1, 3)
         raise InvalidBVH(f"node {node[j]} slot {slot[j]}: leaf box lo={lo[node[j], slot[j]].tolist()} "

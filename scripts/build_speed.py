@@ -6,6 +6,11 @@ commit, through its Python API, Python overhead included), in the same run, on o
     python scripts/build_speed.py --meshes bunny.ply --widths 6 --no-sphere
     python scripts/build_speed.py --methods sah ploc morton --widths 8 --quality   # builders side by side
 
+``sah-numpy`` (a default row): the default build with the numpy level loops it had before the
+compiled ones (trail.build_kernels), which must give the same BVH (the run stops otherwise).
+The first line: the seconds of this process's first build, which loads numba's cached loops
+(or compiles them, about 7 s, when the cache beside trail/build_kernels.py is empty).
+
 ``--methods``: one row per builder (``trail.build(..., method=...)``), each against the same
 Embree time. ``--quality``: for each builder, the binary tree's SAH cost
 (:func:`trail.build.sah_cost`) and the mean steps per ray of F and R(5) on ``--rays`` camera and
@@ -82,6 +87,36 @@ def trail_build_s(v, f, width, **kw):
     return time.perf_counter() - t0, bvh
 
 
+def reference_build_s(v, f, width):
+    """``trail.build`` (method "sah") with the numpy level loops of ``binary_sah`` and
+    ``collapse`` (``compiled=False``) and numpy's gather of the triangles: the default build as
+    it was before the compiled loops, which give the same BVH (checked in :func:`main`)."""
+    import contextlib
+    import importlib
+
+    tb = importlib.import_module("trail.build")
+    from trail import build_kernels
+
+    sah, collapse, triangles = tb.binary_sah, tb.collapse, build_kernels.triangles
+    with contextlib.ExitStack() as undo:
+        undo.callback(setattr, tb, "binary_sah", sah)
+        undo.callback(setattr, tb, "collapse", collapse)
+        undo.callback(setattr, build_kernels, "triangles", triangles)
+        tb.binary_sah = lambda lo, hi, **kw: sah(lo, hi, compiled=False, **kw)
+        tb.collapse = lambda b, w: collapse(b, w, compiled=False)
+        build_kernels.triangles = lambda v, f: (v[f], v[f].min(axis=1), v[f].max(axis=1))
+        return trail_build_s(v, f, width)
+
+
+def first_build_s() -> float:
+    """Seconds of this process's first build (8 triangles): loading the compiled build loops
+    from numba's cache beside trail/build_kernels.py, or compiling them when it is empty."""
+    import trimesh
+
+    m = trimesh.creation.box()
+    return trail_build_s(np.asarray(m.vertices), np.asarray(m.faces), 4)[0]
+
+
 def quality(v, f, bvh, method, n_rays):
     """(SAH cost of the binary tree, {ray kind: (mean steps of F, mean steps of R(5))})."""
     import importlib
@@ -131,7 +166,9 @@ def main(argv=None):
     ap.add_argument("--no-sphere", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--all-cores", action="store_true", help="do not pin to one core")
-    ap.add_argument("--methods", nargs="+", default=["sah"], choices=["sah", "morton", "ploc"])
+    ap.add_argument("--methods", nargs="+", default=["sah", "sah-numpy"],
+                    choices=["sah", "sah-numpy", "morton", "ploc"],
+                    help="sah-numpy: the default build with its numpy loops, the same BVH")
     ap.add_argument("--quality", action="store_true",
                     help="SAH cost and mean steps of F and R(5) per builder (first width)")
     ap.add_argument("--rays", type=int, default=4096, help="rays per kind for --quality")
@@ -147,8 +184,12 @@ def main(argv=None):
     if not args.all_cores:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     print(f"cores: {sorted(os.sched_getaffinity(0))}; load average {os.getloadavg()[0]:.1f}")
-    print(f"{'mesh':22s} {'triangles':>10s} {'method':>7s} {'embree':>12s} " +
+    print(f"first build in this process (numba's cached loops loaded, or compiled): "
+          f"{first_build_s():.2f} s")
+    print(f"{'mesh':22s} {'triangles':>10s} {'method':>9s} {'embree':>12s} " +
           " ".join(f"{'trail w' + str(w):>12s}" for w in args.widths) + "   (triangles/s; trail/embree)")
+    import trail
+
     for name, v, f in meshes(args.meshes, not args.no_sphere):
         n = f.shape[0]
         reps = args.repeats if n <= 200_000 else 1
@@ -156,15 +197,22 @@ def main(argv=None):
         for method in args.methods:
             cols, mem, first = [], [], None
             for w in args.widths:
-                runs = [trail_build_s(v, f, w, method=method) for _ in range(reps)]
+                if method == "sah-numpy":
+                    runs = [reference_build_s(v, f, w) for _ in range(reps)]
+                    same = all(np.array_equal(a, b) for a, b in zip(
+                        runs[0][1].to_numpy().values(), trail.build(v, f, w).to_numpy().values()))
+                    if not same:
+                        raise SystemExit(f"{name} w{w}: the numpy loops gave another BVH")
+                else:
+                    runs = [trail_build_s(v, f, w, method=method) for _ in range(reps)]
                 t = min(r[0] for r in runs)
                 cols.append(f"{n / t:12.0f}")
                 cols.append(f"({emb / t:.3f})")
                 mem.append(f"w{w} {bytes_per_triangle(runs[0][1]):.1f}")
                 first = first or runs[0][1]
-            print(f"{name:22s} {n:10d} {method:>7s} {n / emb:12.0f} " + " ".join(cols), flush=True)
+            print(f"{name:22s} {n:10d} {method:>9s} {n / emb:12.0f} " + " ".join(cols), flush=True)
             print(f"{'':22s} bytes per triangle (nodes + triangles): " + ", ".join(mem), flush=True)
-            if args.quality:
+            if args.quality and method != "sah-numpy":  # (the same trees as "sah")
                 cost, steps = quality(v, f, first, method, args.rays)
                 print(f"{'':22s} SAH cost {cost:.2f}; mean steps F / R(5), w{args.widths[0]}: " +
                       ", ".join(f"{k} {a:.1f} / {b:.1f}" for k, (a, b) in steps.items()), flush=True)

@@ -162,9 +162,9 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16, compiled: bool = Tr
     if compiled:
         from . import build_kernels
 
-        box_rows, cen_rows = build_kernels.geometry(lo, hi, mid, half)
+        geom = build_kernels.geometry(lo, hi, mid, half)
         left, right, start, count, perm, per_level = build_kernels.levels(
-            box_rows, cen_rows, max_leaf, bins, SPAN, SPLIT_CHUNK)
+            geom, max_leaf, bins, SPAN, SPLIT_CHUNK)
         box_lo, box_hi = build_kernels.node_boxes(lo, hi, left, right, start, count, perm)
         return BinaryTree(box_lo, box_hi, left, right, start, count, perm,
                           levels=int(per_level.size))

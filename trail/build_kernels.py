@@ -28,109 +28,38 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
-
-
-# ---------------------------------------------------------------------------------------------
-# vector operations on rows of flat float64 arrays (numba does not vectorise these loops itself)
-
-
-def _vector_pointer(context, builder, array_type, array, index, lanes):
-    data = context.make_array(array_type)(context, builder, array).data
-    return builder.bitcast(builder.gep(data, [index]), ir.VectorType(ir.DoubleType(), lanes).as_pointer())
-
-
-def _vector_op(lanes, op):
-    """An intrinsic f(dst, i, src, j) on the ``lanes`` float64 at dst[i:] and src[j:] (1-D
-    contiguous float64 arrays): "min" and "max" store the lane-wise minimum or maximum into dst
-    (``src < dst ? src : dst``: no NaN reaches these, and a tie keeps dst), "copy" copies."""
-
-    @intrinsic
-    def vector_op(typingctx, dst, i, src, j):
-        def codegen(context, builder, sig, args):
-            dp = _vector_pointer(context, builder, sig.args[0], args[0], args[1], lanes)
-            sp = _vector_pointer(context, builder, sig.args[2], args[2], args[3], lanes)
-            b = builder.load(sp, align=8)
-            if op != "copy":
-                a = builder.load(dp, align=8)
-                b = builder.select(builder.fcmp_ordered("<" if op == "min" else ">", b, a), b, a)
-            builder.store(b, dp, align=8)
-            return context.get_dummy_value()
-
-        return types.void(dst, i, src, j), codegen
-
-    return vector_op
-
-
-@intrinsic
-def _swept(typingctx, m, s):
-    """The area of trail.build._running_area from the running minima m[0:6] of one node (lo
-    xyz, -hi xyz) shifted by s as there: per axis hi - lo = -((m_hi - s) + (m_lo - s) + 2 s),
-    at least 0; then 2 (dx dy + dy dz + dz dx). The lanes are computed side by side, each with
-    the numpy path's operations in its order (an addition's operands may swap: IEEE addition
-    commutes exactly)."""
-
-    def codegen(context, builder, sig, args):
-        f64 = ir.DoubleType()
-        vty = ir.VectorType(f64, 8)
-        v = builder.load(_vector_pointer(context, builder, sig.args[0], args[0],
-                                         ir.Constant(ir.IntType(64), 0), 8), align=8)
-        splat = lambda x: builder.shuffle_vector(  # noqa: E731
-            builder.insert_element(ir.Constant(vty, ir.Undefined), x, ir.Constant(ir.IntType(32), 0)),
-            ir.Constant(vty, ir.Undefined), ir.Constant(ir.VectorType(ir.IntType(32), 8), [0] * 8))
-        shifted = builder.fsub(v, splat(args[1]))
-        his = builder.shuffle_vector(shifted, shifted, ir.Constant(ir.VectorType(ir.IntType(32), 8),
-                                                                  [3, 4, 5, 0, 1, 2, 6, 7]))
-        d = builder.fadd(his, shifted)
-        d = builder.fadd(d, splat(builder.fmul(ir.Constant(f64, 2.0), args[1])))
-        d = builder.fneg(d)
-        zero = ir.Constant(vty, [0.0] * 8)
-        e = builder.select(builder.fcmp_ordered(">", d, zero), d, zero)
-        e0, e1, e2 = (builder.extract_element(e, ir.Constant(ir.IntType(32), k)) for k in range(3))
-        total = builder.fadd(builder.fadd(builder.fmul(e0, e1), builder.fmul(e1, e2)), builder.fmul(e2, e0))
-        return builder.fmul(ir.Constant(f64, 2.0), total)
-
-    return types.float64(m, s), codegen
-
-
-_min8, _copy8 = _vector_op(8, "min"), _vector_op(8, "copy")
-_min4, _max4, _copy4 = _vector_op(4, "min"), _vector_op(4, "max"), _vector_op(4, "copy")
-BOX, CEN = 8, 4  # float64 per item: box lo xyz, -hi xyz, 2 lanes of +inf; centroid xyz, 0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def geometry(lo, hi, mid, half):  # pragma: no cover - compiled
-    """Every primitive's normalised box and centroid as flat rows: box [P * 8] (lo xyz, -hi xyz,
-    +inf, +inf) and centroid [P * 4] (xyz, 0): the numpy path's ``(lo - mid) / half``,
-    ``(mid - hi) / half`` and ``0.5 * (lo' - (-hi)')``, element by element (the same
-    operations, so the same bits)."""
+    """[P, 9] normalised box lo, -hi and centroid of every primitive: the numpy path's
+    ``(lo - mid) / half``, ``(mid - hi) / half`` and ``0.5 * (lo' - (-hi)')``, element by
+    element (the same operations, so the same bits)."""
     p = lo.shape[0]
-    box = np.empty(p * BOX)
-    cen = np.zeros(p * CEN)
+    g = np.empty((p, 9))
     for r in range(p):
         for a in range(3):
             x = (np.float64(lo[r, a]) - mid[a]) / half
             y = (mid[a] - np.float64(hi[r, a])) / half
-            box[BOX * r + a] = x
-            box[BOX * r + 3 + a] = y
-            cen[CEN * r + a] = 0.5 * (x - y)
-        box[BOX * r + 6] = np.inf
-        box[BOX * r + 7] = np.inf
-    return box, cen
+            g[r, a] = x
+            g[r, 3 + a] = y
+            g[r, 6 + a] = 0.5 * (x - y)
+    return g
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _bounds(box, cen, first, last, out, o):  # pragma: no cover - compiled
-    """out[o:o + 16]: the box minima (8 lanes), then the centroid minima and maxima (4 lanes
-    each) of items first ... last - 1."""
-    for k in range(16):
-        out[o + k] = np.inf if k < 12 else -np.inf
+def _bounds(g, first, last, out):  # pragma: no cover - compiled
+    """out[12]: the minima of columns 0 ... 5 and 6 ... 8, then the maxima of 6 ... 8, over rows
+    first ... last - 1 of g."""
+    for k in range(9):
+        out[k] = np.inf
+    for k in range(9, 12):
+        out[k] = -np.inf
     for r in range(first, last):
-        _min8(out, o, box, BOX * r)
-        _min4(out, o + 8, cen, CEN * r)
-        _max4(out, o + 12, cen, CEN * r)
+        for k in range(9):
+            out[k] = min(out[k], g[r, k])
+        for k in range(3):
+            out[9 + k] = max(out[9 + k], g[r, 6 + k])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -139,26 +68,32 @@ def _area(e0, e1, e2):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _bin(x, c, scale, top):  # pragma: no cover - compiled
-    return min(max(np.int64((x - c) * scale), 0), top)
+def _swept(m, s):  # pragma: no cover - compiled
+    """The area of trail.build._running_area from the running minima m[6] of one node, shifted
+    by s as there: (m - s) per coordinate, hi - lo = -((m_hi - s) + (m_lo - s) + 2 s)."""
+    e0 = max(-((m[3] - s) + (m[0] - s) + 2.0 * s), 0.0)
+    e1 = max(-((m[4] - s) + (m[1] - s) + 2.0 * s), 0.0)
+    e2 = max(-((m[5] - s) + (m[2] - s) + 2.0 * s), 0.0)
+    return _area(e0, e1, e2)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def levels(box_rows, cen_rows, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
+def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
     """Split every open node level by level, breadth-first, as :func:`trail.build.binary_sah`.
 
-    ``box_rows``, ``cen_rows``: :func:`geometry`'s rows, used as one of the two buffers (so
+    ``geom`` [P, 9] float64: every primitive's normalised box lo, -hi and centroid (the rows of
+    the numpy path's ``geom`` [9, P]; :func:`geometry`), used as one of the two buffers (so
     overwritten). Returns left, right, start, count [B]
     int64 (breadth-first node order), perm [P] int64 and nodes per level [L] int64.
 
     Every node's items sit at its own rows start ... start + count - 1 of one of two buffers
     (the numpy path compacts them instead; the order within a node is the same); a level reads
     one buffer and partitions into the other, and a leaf's rows are its final ``perm`` rows.
-    Each node's bounds (:func:`_bounds`) come from its parent: the box as the union of the
-    parent's bins on its side of the plane (min is exact, so these are the minima over the
-    node's items), the centroid bounds from the partition pass.
+    Each node's bounds (box and centroid bounds, :func:`_bounds`) come from its parent: the box
+    as the union of the parent's bins on its side of the plane (min is exact, so these are the
+    minima over the node's items), the centroid bounds from the partition pass.
     """
-    p = cen_rows.size // CEN
+    p = geom.shape[0]
     cap = 2 * p
     out_left = np.empty(cap, np.int64)
     out_right = np.empty(cap, np.int64)
@@ -167,25 +102,24 @@ def levels(box_rows, cen_rows, max_leaf, bins, span, chunk):  # pragma: no cover
     per_level = np.empty(cap, np.int64)
     perm = np.empty(p, np.int64)
     ids = (np.arange(p), np.empty(p, np.int64))
-    boxes = (box_rows, np.empty_like(box_rows))  # (the rows are overwritten)
-    cens = (cen_rows, np.empty_like(cen_rows))
+    gs = (geom, np.empty_like(geom))  # (the rows are overwritten)
     seg_start = np.zeros(1, np.int64)
     seg_count = np.full(1, p, np.int64)
-    nb = np.empty(16)
-    _bounds(box_rows, cen_rows, 0, p, nb, 0)
+    nb = np.empty((1, 12))
+    _bounds(geom, 0, p, nb[0])
     n_out = 0
     n_levels = 0
     cnt = np.empty((3, bins), np.int64)
-    bin_box = np.empty(3 * bins * BOX)  # axis a, bin t: row a * bins + t
-    runm = np.empty(BOX)
+    box = np.empty((3, bins, 8))
+    runm = np.empty(6)
     a_l = np.empty((3, bins))
     a_r = np.empty((3, bins))
     cost = np.empty((3, bins))
     scale = np.empty(3)
+    side = np.empty((2, 12))
     while True:
         src = n_levels % 2
-        g, g2 = boxes[src], boxes[1 - src]
-        c_, c2 = cens[src], cens[1 - src]
+        g, g2 = gs[src], gs[1 - src]
         it, it2 = ids[src], ids[1 - src]
         s_n = seg_count.size
         # whole-node runs of about `chunk` items, as trail.build._split_level cuts them:
@@ -211,7 +145,7 @@ def levels(box_rows, cen_rows, max_leaf, bins, span, chunk):  # pragma: no cover
         first_of[c_id + 1] = s_n
         split = np.zeros(s_n, np.bool_)
         n_left = np.zeros(s_n, np.int64)
-        nbc = np.empty(2 * s_n * 16)  # bounds of the children, two rows per split node
+        nbc = np.empty((2 * s_n, 12))  # bounds of the children, two rows per split node
         n_split = 0
         for i in range(s_n):
             c = seg_count[i]
@@ -222,51 +156,53 @@ def levels(box_rows, cen_rows, max_leaf, bins, span, chunk):  # pragma: no cover
             ch = chunk_of[i]
             j = i - first_of[ch]
             sc = first_of[ch + 1] - first_of[ch]
-            o = 16 * i
-            area = _area(max(-nb[o + 3] - nb[o], 0.0), max(-nb[o + 4] - nb[o + 1], 0.0),
-                         max(-nb[o + 5] - nb[o + 2], 0.0))
+            bd = nb[i]
+            area = _area(max(-bd[3] - bd[0], 0.0), max(-bd[4] - bd[1], 0.0),
+                         max(-bd[5] - bd[2], 0.0))
             nbin = min(bins, c)
             for a in range(3):
-                ext = nb[o + 12 + a] - nb[o + 8 + a]
+                ext = bd[9 + a] - bd[6 + a]
                 scale[a] = nbin / ext if ext > 0 else 0.0
             for a in range(3):
                 for t in range(nbin):
                     cnt[a, t] = 0
-            for a in range(3):
-                for q in range(BOX * a * bins, BOX * (a * bins + nbin)):
-                    bin_box[q] = np.inf
-            cl0, cl1, cl2 = nb[o + 8], nb[o + 9], nb[o + 10]
+                    for k in range(6):
+                        box[a, t, k] = np.inf
+            c0, c1, c2 = bd[6], bd[7], bd[8]
             s0, s1, s2 = scale[0], scale[1], scale[2]
             top = nbin - 1
             for r in range(off, off + c):
-                b0 = _bin(c_[CEN * r], cl0, s0, top)
-                b1 = _bin(c_[CEN * r + 1], cl1, s1, top)
-                b2 = _bin(c_[CEN * r + 2], cl2, s2, top)
+                b0 = min(max(np.int64((g[r, 6] - c0) * s0), 0), top)
+                b1 = min(max(np.int64((g[r, 7] - c1) * s1), 0), top)
+                b2 = min(max(np.int64((g[r, 8] - c2) * s2), 0), top)
                 cnt[0, b0] += 1
                 cnt[1, b1] += 1
                 cnt[2, b2] += 1
-                _min8(bin_box, BOX * b0, g, BOX * r)
-                _min8(bin_box, BOX * (bins + b1), g, BOX * r)
-                _min8(bin_box, BOX * (2 * bins + b2), g, BOX * r)
+                for k in range(6):
+                    x = g[r, k]
+                    box[0, b0, k] = min(box[0, b0, k], x)
+                    box[1, b1, k] = min(box[1, b1, k], x)
+                    box[2, b2, k] = min(box[2, b2, k], x)
             # swept areas, shifted as the numpy path's run of this chunk shifts them
             sl = span * np.float64(j)
             sr = span * np.float64(sc - 1 - j)
-            # only at non-empty bins: the numpy path's costs are constant over a non-empty bin
-            # and the empty ones after it (the same bins on either side), and its first
-            # cheapest plane is such a non-empty bin, so the other planes can be skipped
+            # only at non-empty bins: the numpy path's cost is constant from a non-empty bin
+            # over the empty ones after it (the same items on either side), and its first
+            # cheapest plane is such a bin, so the planes at empty bins can be skipped
             for a in range(3):
-                row = a * bins
-                for k in range(BOX):
+                for k in range(6):
                     runm[k] = np.inf
                 for t in range(top):
                     if cnt[a, t]:
-                        _min8(runm, 0, bin_box, BOX * (row + t))
+                        for k in range(6):
+                            runm[k] = min(runm[k], box[a, t, k])
                         a_l[a, t] = _swept(runm, sl)
-                for k in range(BOX):
+                for k in range(6):
                     runm[k] = np.inf
                 for t in range(top, 0, -1):
                     if cnt[a, t]:
-                        _min8(runm, 0, bin_box, BOX * (row + t))
+                        for k in range(6):
+                            runm[k] = min(runm[k], box[a, t, k])
                     if cnt[a, t - 1]:
                         a_r[a, t - 1] = _swept(runm, sr)  # the bins after t - 1
             best_axis = 0
@@ -290,18 +226,18 @@ def levels(box_rows, cen_rows, max_leaf, bins, span, chunk):  # pragma: no cover
                     perm[r] = it[r]
                 continue
             split[i] = True
-            ql, qr = 16 * (2 * n_split), 16 * (2 * n_split + 1)
+            q_i = n_split
             n_split += 1
             a = best_axis
             if not np.isfinite(best):  # coincident centroids: split by position
                 nleft = c // 2
                 for r in range(off, off + c):
                     it2[r] = it[r]
-                    _copy8(g2, BOX * r, g, BOX * r)
-                    _copy4(c2, CEN * r, c_, CEN * r)
+                    for k in range(9):
+                        g2[r, k] = g[r, k]
                 n_left[i] = nleft
-                _bounds(g2, c2, off, off + nleft, nbc, ql)
-                _bounds(g2, c2, off + nleft, off + c, nbc, qr)
+                _bounds(g2, off, off + nleft, nbc[2 * q_i])
+                _bounds(g2, off + nleft, off + c, nbc[2 * q_i + 1])
                 continue
             plane = top
             for t in range(nbin):
@@ -313,25 +249,35 @@ def levels(box_rows, cen_rows, max_leaf, bins, span, chunk):  # pragma: no cover
                 nleft += cnt[a, t]
             n_left[i] = nleft
             # the children's bounds: boxes from the bins, centroid bounds below
-            for k in range(16):
-                nbc[ql + k] = np.inf if k < 12 else -np.inf
-                nbc[qr + k] = np.inf if k < 12 else -np.inf
+            for q in range(2):
+                for k in range(12):
+                    side[q, k] = np.inf if k < 9 else -np.inf
             for t in range(nbin):
-                _min8(nbc, ql if t <= plane else qr, bin_box, BOX * (a * bins + t))
-            ca, sa = nb[o + 8 + a], scale[a]
+                q = 0 if t <= plane else 1
+                for k in range(6):
+                    side[q, k] = min(side[q, k], box[a, t, k])
+            ca, sa = bd[6 + a], scale[a]
             wl = off
             wr = off + nleft
-            for r in range(off, off + c):  # without branches: the sides are unpredictable
-                left = np.int64(_bin(c_[CEN * r + a], ca, sa, top) <= plane)
-                w = wr + (wl - wr) * left
-                q = qr + (ql - qr) * left
-                wl += left
-                wr += 1 - left
+            for r in range(off, off + c):
+                b = min(max(np.int64((g[r, 6 + a] - ca) * sa), 0), top)
+                if b <= plane:
+                    w = wl
+                    wl += 1
+                    q = 0
+                else:
+                    w = wr
+                    wr += 1
+                    q = 1
                 it2[w] = it[r]
-                _copy8(g2, BOX * w, g, BOX * r)
-                _copy4(c2, CEN * w, c_, CEN * r)
-                _min4(nbc, q + 8, c_, CEN * r)
-                _max4(nbc, q + 12, c_, CEN * r)
+                for k in range(9):
+                    g2[w, k] = g[r, k]
+                for k in range(3):
+                    x = g[r, 6 + k]
+                    side[q, 6 + k] = min(side[q, 6 + k], x)
+                    side[q, 9 + k] = max(side[q, 9 + k], x)
+            nbc[2 * q_i, :] = side[0, :]
+            nbc[2 * q_i + 1, :] = side[1, :]
         # children of the split nodes, numbered after this level
         base = n_out
         q = 0
@@ -359,8 +305,8 @@ def levels(box_rows, cen_rows, max_leaf, bins, span, chunk):  # pragma: no cover
                 new_start[2 * q], new_count[2 * q] = st, nl
                 new_start[2 * q + 1], new_count[2 * q + 1] = st + nl, c - nl
                 q += 1
+        nb = nbc[:2 * n_split]
         seg_start, seg_count = new_start, new_count
-        nb = nbc[:2 * n_split * 16]
     return (out_left[:n_out].copy(), out_right[:n_out].copy(), out_start[:n_out].copy(),
             out_count[:n_out].copy(), perm, per_level[:n_levels].copy())
 

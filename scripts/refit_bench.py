@@ -5,7 +5,8 @@
     python scripts/refit_bench.py --no-steps           # the times only
 
 Meshes: bunny.ply subdivided until it has at least the requested size, cut to exactly that
-many faces. Times (one run, same process): ``trail.build`` (default path, validated),
+many faces. Times (one run, same process, after a first small build that loads the build's
+compiled loops): ``trail.build`` (default path, validated),
 ``trail.refit`` (compiled once first; best of 3; compile time printed apart). Then, for a
 mild and a large deformation (a twist about the vertical axis plus per-vertex noise), the mean
 steps per ray of F and R(5) on camera and diffuse rays of the deformed mesh: the refit tree
@@ -75,6 +76,8 @@ def main(argv=None):
     ap.add_argument("--rays", type=int, default=4096)
     ap.add_argument("--no-steps", action="store_true", help="times only")
     args = ap.parse_args(argv)
+    box = trimesh.creation.box()
+    trail.build(np.asarray(box.vertices), np.asarray(box.faces), width=args.width)  # numba's loops
     for n in args.sizes:
         v, f = mesh_of_size(n)
         t_build, bvh = timed(lambda: trail.build(v, f, width=args.width))

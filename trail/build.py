@@ -1,12 +1,15 @@
 """Building a wide BVH over a triangle mesh: a binned-SAH binary build, then a greedy collapse.
 
-Pipeline (all numpy-vectorised; no Python loop runs per triangle or per node):
+Pipeline (no Python loop runs per triangle or per node):
 
 1. :func:`binary_sah` builds a binary tree over per-triangle boxes, one *level* at a time: every
    open node of the level is binned (``bins`` equal-width centroid bins on each axis), its best
    SAH split is chosen, and all its triangles are partitioned at once (a stable partition
-   within each node), in runs of whole nodes of ~16k triangles so that the work stays in
-   cache. Nodes are numbered in breadth-first order.
+   within each node), in runs of whole nodes of ~16k triangles (:data:`SPLIT_CHUNK`). Nodes
+   are numbered in breadth-first order. The level loop runs as compiled code
+   (:mod:`trail.build_kernels`, numba) that performs the numpy path's floating-point
+   operations in the same order, so the tree is the numpy path's, field for field
+   (``compiled=False`` runs the numpy path: the reference, ``tests/test_build_kernels.py``).
    ``build(..., method="morton")`` uses :func:`binary_morton` instead: the centroids are sorted
    once by Morton code and every split is a position of that order chosen by the SAH among a
    few radix cuts, so no primitive moves (faster, at a higher SAH cost:
@@ -23,25 +26,23 @@ Pipeline (all numpy-vectorised; no Python loop runs per triangle or per node):
    against 27.11). It is not the default: the sphere is more than 5% worse than the binned SAH.
    A PLOC tree too deep for the restart trail (:func:`trail.bvh.max_depth`) is rebuilt by the
    binned SAH, so every mesh that builds with ``"sah"`` builds with ``"ploc"``.
-2. :func:`collapse` turns the binary tree into an N-wide tree (N = 2 ... 16), again a level at a
-   time: each wide node starts with the two children of a binary node and repeatedly replaces
-   the interior child of largest surface area by its two children while slots remain.
+2. :func:`collapse` turns the binary tree into an N-wide tree (N = 2 ... 16): each wide node
+   starts with the two children of a binary node and repeatedly replaces the interior child of
+   largest surface area by its two children while slots remain (compiled as well; the numpy
+   path, a level of wide nodes at a time, is the reference).
 3. :func:`build` rounds the float64 boxes outward to the BVH dtype (:func:`round_outward`) and
    makes the :class:`~trail.bvh.BVH` with :func:`~trail.bvh.from_arrays`.
 
 Boxes are exact: the vertices are rounded to ``dtype`` first and the stored triangles are those
 rounded vertices, boxes are unions of them computed in float64, then rounded outward.
 
-Measured on the 2-core build machine (numpy 2.4, float32, width 6, max_leaf 4, bins 16), with
-``/work/venv/bin/python -m trail.build /work/shared/scenes/bunny.ply 3`` (and ``... 0``). The
-machine was shared (load average 6-8 on 2 cores), so the ranges are over repeated runs:
-
-* 1,043,264 triangles (bunny.ply subdivided 3 times): build 13-23 s wall, 9-14 s CPU (binary
-  SAH ~95% of it, collapse 0.4-0.7 s), plus 19-32 s wall, 12-16 s CPU for ``check=True``
-  (:func:`trail.bvh.validate` walked the tree in Python then; it is vectorised per level now,
-  about 10x faster: ``python scripts/build_speed.py`` for current numbers). 1M random small
-  triangles: 20-35 s wall, 10-16 s CPU.
-* 16,301 triangles (bunny.ply): build 0.4-0.9 s wall, validate 0.2-0.7 s.
+Where the time goes (``python -m trail.build /work/shared/scenes/bunny.ply 3 8``: the phases of
+``build`` one by one, then ``validate``; numbers in the README's "Build speed" section, from
+``python scripts/build_speed.py``): on a million triangles most of it is the level loop of
+:func:`binary_sah` (about 20 levels, each touching every open triangle once to bin it on three
+axes and once to move it), then validation, then the collapse. The first build in a process
+loads the compiled loops from numba's cache beside :mod:`trail.build_kernels` (compiling them,
+about 7 s, when it is empty).
 """
 
 from __future__ import annotations
@@ -985,8 +986,9 @@ def _check_faces(faces, n_vertices):
 
 
 def _main(argv):
-    """Time build(check=False) phase by phase, then validate():
-    ``python -m trail.build [mesh.ply] [subdivisions] [width]``."""
+    """Time build(check=False) phase by phase, then validate(), after one small build that
+    loads (or compiles) the compiled loops: ``python -m trail.build [mesh.ply] [subdivisions]
+    [width]``."""
     import trimesh
 
     path = argv[1] if len(argv) > 1 else "/work/shared/scenes/bunny.ply"
@@ -995,16 +997,18 @@ def _main(argv):
     for _ in range(int(argv[2]) if len(argv) > 2 else 3):
         v, f = trimesh.remesh.subdivide(v, f)
     width = int(argv[3]) if len(argv) > 3 else 6
+    build(v, f[:8], width)  # the compiled loops: loaded from numba's cache, or compiled
     clock = [(time.perf_counter(), time.process_time())]
 
     def lap():
         clock.append((time.perf_counter(), time.process_time()))
         return clock[-1][0] - clock[-2][0]
 
-    tri = _check_vertices(v, np.float32)[_check_faces(f, v.shape[0])]
-    tri64 = tri.astype(np.float64)
+    from . import build_kernels
+
+    tri, lo, hi = build_kernels.triangles(_check_vertices(v, np.float32), _check_faces(f, v.shape[0]))
     t_in = lap()
-    binary = binary_sah(tri64.min(axis=1), tri64.max(axis=1))
+    binary = binary_sah(lo, hi)
     t_sah = lap()
     wide = collapse(binary, width)
     t_collapse = lap()

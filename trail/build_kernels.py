@@ -307,8 +307,9 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
                 q += 1
         nb = nbc[:2 * n_split]
         seg_start, seg_count = new_start, new_count
-    return (out_left[:n_out].copy(), out_right[:n_out].copy(), out_start[:n_out].copy(),
-            out_count[:n_out].copy(), perm, per_level[:n_levels].copy())
+    # views, not copies: the unused tail was never written, so it holds no pages
+    return (out_left[:n_out], out_right[:n_out], out_start[:n_out], out_count[:n_out], perm,
+            per_level[:n_levels])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

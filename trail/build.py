@@ -12,8 +12,8 @@ Pipeline (no Python loop runs per triangle or per node):
    (``compiled=False`` runs the numpy path: the reference, ``tests/test_build_kernels.py``).
    ``build(..., method="morton")`` uses :func:`binary_morton` instead: the centroids are sorted
    once by Morton code and every split is a position of that order chosen by the SAH among a
-   few radix cuts, so no primitive moves (faster, at a higher SAH cost:
-   ``python scripts/build_speed.py --methods sah morton --quality``).
+   few radix cuts, so no primitive moves (numpy loops: slower than the compiled default now,
+   at a higher SAH cost: ``python scripts/build_speed.py --methods sah morton --quality``).
    ``build(..., method="ploc")`` uses :func:`binary_ploc` instead: PLOC (Meister and Bittner,
    IEEE TVCG 2018), bottom-up clustering of the Morton-sorted primitives by mutual nearest
    neighbours within a radius of :data:`PLOC_RADIUS`, leaves chosen bottom-up by the SAH, and
@@ -21,9 +21,10 @@ Pipeline (no Python loop runs per triangle or per node):
    with ``python scripts/build_speed.py --methods sah ploc morton --widths 2 4 8 [--quality]``
    (one idle core of the 2-core machine): on the 1.3M-triangle
    ``icosphere(subdivisions=8)`` at width 8 the whole ``build`` (validation included) runs
-   about 5x as fast as ``"sah"`` (0.53M triangles/s against 0.11M), binary SAH cost
+   1.2x as fast as ``"sah"`` (0.64M triangles/s against 0.53M), binary SAH cost
    +6.2% (53.69 against 50.56); on the seven shared meshes -0.1% ... +4.3% (bunny: 28.27
-   against 27.11). It is not the default: the sphere is more than 5% worse than the binned SAH.
+   against 27.11), and no faster than ``"sah"``. It is not the default: the sphere is more
+   than 5% worse than the binned SAH.
    A PLOC tree too deep for the restart trail (:func:`trail.bvh.max_depth`) is rebuilt by the
    binned SAH, so every mesh that builds with ``"sah"`` builds with ``"ploc"``.
 2. :func:`collapse` turns the binary tree into an N-wide tree (N = 2 ... 16): each wide node
@@ -842,9 +843,9 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
     :func:`collapse`). With ``check`` the result is validated (:func:`trail.bvh.validate`).
 
     ``method``: ``"sah"`` (the default: :func:`binary_sah`), ``"morton"``
-    (:func:`binary_morton`: splits only at Morton-order positions, faster, a somewhat higher
-    SAH cost; ``bins`` is not used) or ``"ploc"`` (:func:`binary_ploc`: bottom-up clustering,
-    faster, an SAH cost within a few percent of ``"sah"``; a tree too deep for the restart
+    (:func:`binary_morton`: splits only at Morton-order positions, a higher SAH cost; ``bins``
+    is not used) or ``"ploc"`` (:func:`binary_ploc`: bottom-up clustering, faster on large
+    meshes, an SAH cost within a few percent of ``"sah"``; a tree too deep for the restart
     trail, or over :data:`MAX_PLOC_PRIMITIVES` triangles, is built by :func:`binary_sah`
     instead). All are deterministic and give valid trees.
 

@@ -20,12 +20,13 @@ WIDE_FIELDS = ("lo", "hi", "kind", "index", "count")
 
 
 def assert_same_binary(a, b):
+    # equal values: where -0.0 and +0.0 tie for a box's minimum, either may be kept (numpy's own
+    # reductions do not fix which); nothing downstream tells them apart
     assert a.levels == b.levels
     for f in BINARY_FIELDS:
         x, y = getattr(a, f), getattr(b, f)
         assert x.dtype == y.dtype and x.shape == y.shape, f
-        assert np.array_equal(x.view(np.uint64) if x.dtype == np.float64 else x,
-                              y.view(np.uint64) if y.dtype == np.float64 else y), f
+        assert np.array_equal(x, y), f
 
 
 def assert_same_wide(a, b):
@@ -81,7 +82,7 @@ def test_build_uses_the_compiled_loops_and_gives_the_reference_bvh(monkeypatch):
 @st.composite
 def soups(draw):
     """Triangle soups of 1 ... 300 triangles on a coarse grid (many coincident centroids, equal
-    boxes and flat axes), at a drawn scale and offset, as float32."""
+    boxes and flat axes), at a drawn scale and offset, some with -0.0 beside +0.0, as float32."""
     n = draw(st.integers(1, 300))
     grid = draw(st.sampled_from((1, 2, 3, 8, 1000)))
     flat = draw(st.sampled_from((None, 0, 1, 2)))
@@ -92,9 +93,12 @@ def soups(draw):
         v[..., flat] = 0.5
     dup = draw(st.integers(0, n - 1))
     v[:dup] = v[n - dup:] if dup else v[:0]  # repeated triangles
-    scale = draw(st.sampled_from((1e-6, 1.0, 3e4)))
+    scale = draw(st.sampled_from((1e-6, 1.0, -1.0, 3e4)))
     offset = draw(st.sampled_from((0.0, -7.5, 1e3)))
-    return (v * scale + offset).astype(np.float32)
+    v = v * scale + offset
+    if draw(st.booleans()):  # -0.0 beside +0.0
+        v = np.where((v == 0) & (rng.random(v.shape) < 0.5), -0.0, v)
+    return v.astype(np.float32)
 
 
 @settings(max_examples=60, deadline=None)

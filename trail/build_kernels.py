@@ -1,10 +1,18 @@
-"""The binned-SAH binary build of :func:`trail.build.binary_sah`, compiled (numba): the same tree.
+"""The build's compiled loops (numba), each giving its numpy reference's result.
 
-:func:`levels` runs the level loop of ``binary_sah`` as compiled code, node by node within a
-level instead of as numpy arrays over all of a level's nodes. It is not a different builder: it
-performs the same floating-point operations in the same order, so its tree equals the numpy
-path's field for field (``tests/test_build_kernels.py`` holds it to that on the shared meshes and
-on generated triangle soups, degenerate ones included). In particular:
+* :func:`levels`: the level loop of :func:`trail.build.binary_sah`, node by node within a level
+  instead of as numpy arrays over all of a level's nodes (``binary_sah(..., compiled=False)``
+  is the reference);
+* :func:`node_boxes`: its exact node boxes (:func:`trail.build._node_boxes`);
+* :func:`collapse`: :func:`trail.build.collapse` one wide node at a time (``compiled=False``:
+  a level at a time);
+* :func:`triangles`: ``v[f]`` and the triangles' boxes in one pass.
+
+:func:`levels` is not a different builder: it performs the numpy path's floating-point
+operations in the same order, so its tree equals the numpy path's, field for field
+(``tests/test_build_kernels.py`` holds it to that on the shared meshes and on generated
+triangle soups, degenerate ones included; where -0.0 and +0.0 tie for a box's minimum either
+may be kept, as numpy's own reductions do not fix which). In particular:
 
 * bins: ``nbin = min(bins, count)`` per node, ``scale = nbin / (chi - clo)`` (0 for a flat axis),
   bin = ``int64((centroid - clo) * scale)`` clamped to ``0 ... nbin - 1``;
@@ -16,12 +24,16 @@ on generated triangle soups, degenerate ones included). In particular:
   bits: rounding is monotone, so the minimum of shifted values is the shifted minimum, and the
   other nodes' entries in the numpy run never win (their shifted coordinates lie at least
   ``SPAN - 2`` away);
+* only the planes at non-empty bins are costed: the numpy path's cost is the same at a
+  non-empty bin and at the empty bins after it (the same items on either side), and the first
+  plane of least cost, which it picks, is always such a bin;
 * ties: the lowest axis, then the lowest plane; the leaf test, the middle split of coincident
   centroids and the stable partition are those of :func:`trail.build._split_nodes`.
 
-Where the time goes: per level every open item is binned on three axes (18 minima) and moved
-once by the partition, so the work is O(items) per level, without the temporary arrays of the
-numpy path. Compiled on first use and cached on disk beside this file (numba ``cache=True``).
+Where the time goes (1.3M triangles, one core): about 50 ns per item and level, in roughly equal
+parts binning (three axes: a count and six minima each), the partition (nine float64 and an id
+moved) and the per-node sweeps. Compiled on first use and cached on disk beside this file
+(numba ``cache=True``): about 7 s the first time, then a fraction of a second per process.
 """
 
 from __future__ import annotations

@@ -144,9 +144,10 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16, compiled: bool = Tr
     root box; the returned node boxes are exact unions of the input boxes. Deterministic: the
     result is a pure function of the input.
 
-    ``compiled``: run the level loop as compiled code (:func:`trail.build_kernels.levels`, numba),
-    about 20x as fast; ``False`` runs it as numpy arrays over each level's nodes, the reference
-    that the compiled loop equals field for field (``tests/test_build_kernels.py``).
+    ``compiled``: run the level loop as compiled code (:func:`trail.build_kernels.levels`,
+    numba; most of the whole build's 4.1-6.1x in ``python scripts/build_speed.py``, sah against
+    sah-numpy); ``False`` runs it as numpy arrays over each level's nodes, the reference that
+    the compiled loop equals field for field (``tests/test_build_kernels.py``).
     """
     lo, hi = np.asarray(lo), np.asarray(hi)
     if lo.dtype != np.float32 or hi.dtype != np.float32:  # float32 boxes are read as float64
@@ -170,7 +171,7 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16, compiled: bool = Tr
         box_lo, box_hi = build_kernels.node_boxes(lo, hi, left, right, start, count, perm)
         return BinaryTree(box_lo, box_hi, left, right, start, count, perm,
                           levels=int(per_level.size))
-    lo, hi = lo.astype(np.float64), hi.astype(np.float64)
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     # the open nodes of one level, in perm order: rows seg_start ... + seg_count of perm;
     # their primitives' ids, and normalised box lo, -hi and centroid [9, n], grouped by node
     items = perm.copy()
@@ -588,18 +589,18 @@ def _node_boxes(lo, hi, tree, levels):
     return box_lo, box_hi
 
 
-def _split_level(items, geom, counts, max_leaf, bins, chunk=None):
+def _split_level(items, geom, counts, max_leaf, bins):
     """Decide and perform the splits of one level's open nodes.
 
     ``items`` [n] primitive ids and ``geom`` [9, n] their normalised lo, -hi, centroid, grouped
     by node; ``counts`` [S] items per node. Returns split [S] (False: the node is a leaf),
     n_left [S] (items going to the left child) and items, geom with every split node's items
-    partitioned, left ones first (stable). Runs of whole nodes of about ``chunk`` items are
+    partitioned, left ones first (stable). Runs of whole nodes of about :data:`SPLIT_CHUNK` items are
     handled one at a time so that the working arrays stay in cache (about 1.5x faster at 1M
     triangles); nodes are independent, so the result does not depend on the chunking beyond
     the rounding in :func:`_running_area`.
     """
-    chunk = SPLIT_CHUNK if chunk is None else chunk
+    chunk = SPLIT_CHUNK  # read at each call: the tests vary it
     ends = np.cumsum(counts)
     cuts = np.searchsorted(ends, np.arange(chunk, ends[-1], chunk), side="left") + 1
     cuts = np.unique(np.concatenate(([0], cuts[cuts < counts.size], [counts.size])))
@@ -860,7 +861,7 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
         raise ValueError(f"method={method!r} is not one of {', '.join(map(repr, METHODS))}")
     v = _check_vertices(vertices, dtype)
     f = _check_faces(faces, v.shape[0])
-    from . import build_kernels
+    from . import build_kernels  # here, not at the top: numba loads with the first build
 
     tri, lo, hi = build_kernels.triangles(v, f)  # v[f] [F, 3, 3], its boxes: exact in dtype
     _check_range(lo, hi, dtype)

@@ -95,8 +95,8 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
 
     ``geom`` [P, 9] float64: every primitive's normalised box lo, -hi and centroid (the rows of
     the numpy path's ``geom`` [9, P]; :func:`geometry`), used as one of the two buffers (so
-    overwritten). Returns left, right, start, count [B]
-    int64 (breadth-first node order), perm [P] int64 and nodes per level [L] int64.
+    overwritten). Returns left, right, start, count [B] int64 (breadth-first node order), perm
+    [P] int64 and nodes per level [L] int64.
 
     Every node's items sit at its own rows start ... start + count - 1 of one of two buffers
     (the numpy path compacts them instead; the order within a node is the same); a level reads
@@ -122,7 +122,7 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
     n_out = 0
     n_levels = 0
     cnt = np.empty((3, bins), np.int64)
-    box = np.empty((3, bins, 8))
+    box = np.empty((3, bins, 6))  # per axis and bin: the minima of lo xyz and -hi xyz
     runm = np.empty(6)
     a_l = np.empty((3, bins))
     a_r = np.empty((3, bins))

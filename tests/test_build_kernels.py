@@ -140,3 +140,19 @@ def test_the_chunked_sweeps_matter():
         tb.SPLIT_CHUNK = old
     assert_same_binary(b, c)
     assert not all(np.array_equal(getattr(a, f), getattr(b, f)) for f in BINARY_FIELDS)
+
+
+def test_meshes_of_new_sizes_compile_nothing_new():
+    # a dataset loop over meshes must not compile per mesh: one specialisation per float dtype
+    import trimesh as tm
+
+    for sub in range(5):
+        m = tm.creation.icosphere(subdivisions=sub)
+        v, f = np.asarray(m.vertices), np.asarray(m.faces)
+        for width in (2, 6):
+            tb.build(v, f, width, check=False)
+        lo, hi = boxes(v[f])  # float64 boxes: the other specialisation
+        tb.collapse(tb.binary_sah(lo, hi), 4)
+    for kernel in (build_kernels.geometry, build_kernels.levels, build_kernels.node_boxes,
+                   build_kernels.collapse, build_kernels.triangles):
+        assert len(kernel.signatures) <= 2, (kernel, kernel.signatures)

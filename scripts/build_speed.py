@@ -7,7 +7,8 @@ commit, through its Python API, Python overhead included), in the same run, on o
     python scripts/build_speed.py --methods sah ploc morton --widths 8 --quality   # builders side by side
 
 ``sah-numpy`` (a default row): the default build with the numpy level loops it had before the
-compiled ones (trail.build_kernels), which must give the same BVH (the run stops otherwise).
+compiled ones (``trail.build(..., compiled=False)``), which must give the same BVH (the run
+stops otherwise).
 The first line: the seconds of this process's first build, which loads numba's cached loops
 (or compiles them, about 7 s, when the cache beside trail/build_kernels.py is empty).
 
@@ -85,27 +86,6 @@ def trail_build_s(v, f, width, **kw):
     t0 = time.perf_counter()
     bvh = trail.build(v, f, width=width, **kw)
     return time.perf_counter() - t0, bvh
-
-
-def reference_build_s(v, f, width):
-    """``trail.build`` (method "sah") with the numpy level loops of ``binary_sah`` and
-    ``collapse`` (``compiled=False``) and numpy's gather of the triangles: the default build as
-    it was before the compiled loops, which give the same BVH (checked in :func:`main`)."""
-    import contextlib
-    import importlib
-
-    tb = importlib.import_module("trail.build")
-    from trail import build_kernels
-
-    sah, collapse, triangles = tb.binary_sah, tb.collapse, build_kernels.triangles
-    with contextlib.ExitStack() as undo:
-        undo.callback(setattr, tb, "binary_sah", sah)
-        undo.callback(setattr, tb, "collapse", collapse)
-        undo.callback(setattr, build_kernels, "triangles", triangles)
-        tb.binary_sah = lambda lo, hi, **kw: sah(lo, hi, compiled=False, **kw)
-        tb.collapse = lambda b, w: collapse(b, w, compiled=False)
-        build_kernels.triangles = lambda v, f: (v[f], v[f].min(axis=1), v[f].max(axis=1))
-        return trail_build_s(v, f, width)
 
 
 def first_build_s() -> float:
@@ -197,8 +177,8 @@ def main(argv=None):
         for method in args.methods:
             cols, mem, first = [], [], None
             for w in args.widths:
-                if method == "sah-numpy":
-                    runs = [reference_build_s(v, f, w) for _ in range(reps)]
+                if method == "sah-numpy":  # the default with its numpy loops: the same BVH
+                    runs = [trail_build_s(v, f, w, compiled=False) for _ in range(reps)]
                     same = all(np.array_equal(a, b) for a, b in zip(
                         runs[0][1].to_numpy().values(), trail.build(v, f, w).to_numpy().values()))
                     if not same:

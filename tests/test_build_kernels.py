@@ -67,14 +67,9 @@ def test_build_uses_the_compiled_loops_and_gives_the_reference_bvh(monkeypatch):
     mesh = trimesh.load(path, force="mesh")
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     fast = tb.build(v, f, 6).to_numpy()
-    monkeypatch.setattr(build_kernels, "levels", None)  # the compiled path must not be needed
-    reference = {"binary_sah": tb.binary_sah, "collapse": tb.collapse}
-    monkeypatch.setattr(tb, "binary_sah", lambda lo, hi, **kw: reference["binary_sah"](
-        lo, hi, compiled=False, **kw))
-    monkeypatch.setattr(tb, "collapse", lambda b, w: reference["collapse"](b, w, compiled=False))
-    monkeypatch.setattr(build_kernels, "triangles", lambda v, f: (v[f], v[f].min(axis=1),
-                                                                  v[f].max(axis=1)))
-    slow = tb.build(v, f, 6).to_numpy()
+    for kernel in ("triangles", "geometry", "levels", "node_boxes", "collapse"):
+        monkeypatch.setattr(build_kernels, kernel, None)  # compiled=False must not need them
+    slow = tb.build(v, f, 6, compiled=False).to_numpy()
     for key in fast:
         assert np.array_equal(fast[key], slow[key]), key
 

@@ -834,7 +834,8 @@ METHODS = ("sah", "morton", "ploc")
 
 
 def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
-          dtype=np.float32, check: bool = True, method: str = "sah") -> BVH:
+          dtype=np.float32, check: bool = True, method: str = "sah",
+          compiled: bool = True) -> BVH:
     """Build a ``width``-wide BVH over a triangle mesh.
 
     ``vertices`` [V, 3] real, finite; ``faces`` [F, 3] integer indices into ``vertices``. The
@@ -850,6 +851,9 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
     trail, or over :data:`MAX_PLOC_PRIMITIVES` triangles, is built by :func:`binary_sah`
     instead). All are deterministic and give valid trees.
 
+    ``compiled=False``: the numpy loops (triangle gather, :func:`binary_sah`, :func:`collapse`)
+    instead of the compiled ones of :mod:`trail.build_kernels`: the reference, the same BVH.
+
     Raises ValueError naming the bad argument, or the tree depth and the restart trail's limit
     :func:`trail.bvh.max_depth` when the tree is too deep.
     """
@@ -861,9 +865,13 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
         raise ValueError(f"method={method!r} is not one of {', '.join(map(repr, METHODS))}")
     v = _check_vertices(vertices, dtype)
     f = _check_faces(faces, v.shape[0])
-    from . import build_kernels  # here, not at the top: numba loads with the first build
+    if compiled:
+        from . import build_kernels  # here, not at the top: numba loads with the first build
 
-    tri, lo, hi = build_kernels.triangles(v, f)  # v[f] [F, 3, 3], its boxes: exact in dtype
+        tri, lo, hi = build_kernels.triangles(v, f)  # v[f] [F, 3, 3], its boxes: exact in dtype
+    else:
+        tri = v[f]
+        lo, hi = tri.min(axis=1), tri.max(axis=1)
     _check_range(lo, hi, dtype)
     if method == "morton":
         binary = binary_morton(lo, hi, max_leaf=max_leaf)
@@ -871,11 +879,11 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
         binary = binary_ploc(lo, hi, max_leaf=max_leaf)
     else:
         binary = None
-    wide = None if binary is None else collapse(binary, width)
+    wide = None if binary is None else collapse(binary, width, compiled=compiled)
     if method != "morton" and (wide is None or wide.depth > max_depth(width)):
         # "sah", or a PLOC tree too deep for the restart trail: the binned SAH instead
-        binary = binary_sah(lo, hi, max_leaf=max_leaf, bins=bins)
-        wide = collapse(binary, width)
+        binary = binary_sah(lo, hi, max_leaf=max_leaf, bins=bins, compiled=compiled)
+        wide = collapse(binary, width, compiled=compiled)
     check_depth(wide.depth, width)
     lo, hi = round_outward(wide.lo, wide.hi, dtype)
     return from_arrays(lo, hi, wide.kind, wide.index, wide.count, tri[binary.perm],

@@ -41,6 +41,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .bvh import LEAF, NODE
+
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def geometry(lo, hi, mid, half):  # pragma: no cover - compiled
@@ -380,7 +382,7 @@ def collapse(left, right, start, count, open_area, lo, hi, width):  # pragma: no
     cap = max(1, b_n)
     node_of = np.empty(cap, np.int64)  # the binary interior node of every wide node
     level = np.empty(cap, np.int64)
-    slots = np.full((cap, width), -1, np.int64)
+    slots = np.empty((cap, width), np.int64)  # a row is filled when its wide node expands
     area = np.empty(width)
     node_of[0] = 0
     level[0] = 0
@@ -389,6 +391,7 @@ def collapse(left, right, start, count, open_area, lo, hi, width):  # pragma: no
     while w < m:
         b = node_of[w]
         s = slots[w]
+        s[:] = -1
         s[0], s[1] = left[b], right[b]
         area[0], area[1] = open_area[s[0]], open_area[s[1]]
         used = 2
@@ -426,11 +429,11 @@ def collapse(left, right, start, count, open_area, lo, hi, width):  # pragma: no
                 out_lo[w, k, a] = lo[c, a]
                 out_hi[w, k, a] = hi[c, a]
             if left[c] >= 0:
-                kind[w, k] = 1  # NODE
+                kind[w, k] = NODE
                 index[w, k] = nxt
                 nxt += 1
             else:
-                kind[w, k] = 2  # LEAF
+                kind[w, k] = LEAF
                 index[w, k] = start[c]
                 cnt[w, k] = count[c]
     return out_lo, out_hi, kind, index, cnt, depth

@@ -21,7 +21,7 @@ Pipeline (no Python loop runs per triangle or per node):
    with ``python scripts/build_speed.py --methods sah ploc morton --widths 2 4 8 [--quality]``
    (one idle core of the 2-core machine): on the 1.3M-triangle
    ``icosphere(subdivisions=8)`` at width 8 the whole ``build`` (validation included) runs
-   1.1x as fast as ``"sah"`` (0.66M triangles/s against 0.59M), binary SAH cost
+   1.1-1.4x as fast as ``"sah"`` (0.68-0.77M triangles/s against 0.55-0.57M), binary SAH cost
    +6.2% (53.69 against 50.56); on the seven shared meshes -0.1% ... +4.3% (bunny: 28.27
    against 27.11), and no faster than ``"sah"``. It is not the default: the sphere is more
    than 5% worse than the binned SAH.
@@ -145,7 +145,7 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16, compiled: bool = Tr
     result is a pure function of the input.
 
     ``compiled``: run the level loop as compiled code (:func:`trail.build_kernels.levels`,
-    numba; most of the whole build's 4.2-6.5x in ``python scripts/build_speed.py``, sah against
+    numba; most of the whole build's 3.8-8.5x in ``python scripts/build_speed.py``, sah against
     sah-numpy); ``False`` runs it as numpy arrays over each level's nodes, the reference that
     the compiled loop equals field for field (``tests/test_build_kernels.py``).
     """

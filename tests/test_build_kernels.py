@@ -67,7 +67,8 @@ def test_build_uses_the_compiled_loops_and_gives_the_reference_bvh(monkeypatch):
     mesh = trimesh.load(path, force="mesh")
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     fast = tb.build(v, f, 6).to_numpy()
-    for kernel in ("triangles", "geometry", "levels", "node_boxes", "collapse"):
+    for kernel in ("triangles", "scene_bounds", "geometry", "levels", "node_boxes", "open_area",
+                   "collapse"):
         monkeypatch.setattr(build_kernels, kernel, None)  # compiled=False must not need them
     slow = tb.build(v, f, 6, compiled=False).to_numpy()
     for key in fast:
@@ -149,5 +150,6 @@ def test_meshes_of_new_sizes_compile_nothing_new():
         lo, hi = boxes(v[f])  # float64 boxes: the other specialisation
         tb.collapse(tb.binary_sah(lo, hi), 4)
     for kernel in (build_kernels.geometry, build_kernels.levels, build_kernels.node_boxes,
-                   build_kernels.collapse, build_kernels.triangles):
+                   build_kernels.collapse, build_kernels.triangles, build_kernels.scene_bounds,
+                   build_kernels.open_area):
         assert len(kernel.signatures) <= 2, (kernel, kernel.signatures)

@@ -37,8 +37,8 @@ Pipeline (no Python loop runs per triangle or per node):
 Boxes are exact: the vertices are rounded to ``dtype`` first and the stored triangles are those
 rounded vertices, boxes are unions of them computed in float64, then rounded outward.
 
-Where the time goes (``python -m trail.build /work/shared/scenes/bunny.ply 3 8``: the phases of
-``build`` one by one, then ``validate``; numbers in the README's "Build speed" section, from
+Where the time goes (``python scripts/build_phases.py``: the phases of ``build`` one by one,
+then ``validate``; numbers in the README's "Build speed" section, from
 ``python scripts/build_speed.py``): on a million triangles most of it is the level loop of
 :func:`binary_sah` (about 20 levels, each touching every open triangle once to bin it on three
 axes and once to move it), then validation, then the collapse. The first build in a process
@@ -51,7 +51,6 @@ from __future__ import annotations
 import dataclasses
 import numbers
 import sys
-import time
 
 import numpy as np
 
@@ -158,8 +157,7 @@ def binary_sah(lo, hi, *, max_leaf: int = 4, bins: int = 16, compiled: bool = Tr
     if p == 0:
         z, e = np.zeros((0, 3)), np.zeros(0, np.int64)
         return BinaryTree(z, z, e, e, e, e, perm, 0)
-    low = lo.min(axis=0).astype(np.float64)  # (exact: min and max of float32 values)
-    high = hi.max(axis=0).astype(np.float64)
+    low, high = _scene_bounds(lo, hi, compiled)  # (float64, exact)
     mid = 0.5 * (low + high)
     half = 0.5 * float((high - low).max()) or 1.0
     if compiled:
@@ -760,14 +758,15 @@ def collapse(binary: BinaryTree, width: int, *, compiled: bool = True) -> WideTr
                         np.zeros((1, width), np.int64), 1)
     interior = binary.left >= 0
     # the area of every binary interior node, -inf for a leaf: what the expansion compares
-    open_area = np.where(interior, surface_area(binary.lo, binary.hi), -np.inf)
     if compiled and interior[0]:
         from . import build_kernels
 
+        open_area = build_kernels.open_area(binary.left, binary.lo, binary.hi)
         lo, hi, kind, index, count, depth = build_kernels.collapse(
             binary.left, binary.right, binary.start, binary.count, open_area, binary.lo,
             binary.hi, width)
         return WideTree(lo, hi, kind, index, count, int(depth))
+    open_area = np.where(interior, surface_area(binary.lo, binary.hi), -np.inf)
     if interior[0]:
         slots = _expand(binary, open_area, np.zeros(1, np.int64), width)
     else:  # a single leaf
@@ -872,7 +871,7 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
     else:
         tri = v[f]
         lo, hi = tri.min(axis=1), tri.max(axis=1)
-    _check_range(lo, hi, dtype)
+    _check_range(lo, hi, dtype, compiled)
     if method == "morton":
         binary = binary_morton(lo, hi, max_leaf=max_leaf)
     elif method == "ploc" and f.shape[0] <= MAX_PLOC_PRIMITIVES:
@@ -886,8 +885,9 @@ def build(vertices, faces, width: int = 6, *, max_leaf: int = 4, bins: int = 16,
         wide = collapse(binary, width, compiled=compiled)
     check_depth(wide.depth, width)
     lo, hi = round_outward(wide.lo, wide.hi, dtype)
-    return from_arrays(lo, hi, wide.kind, wide.index, wide.count, tri[binary.perm],
-                       binary.perm, width=width, check=check)
+    # np.take: several times faster than tri[binary.perm] on [F, 3, 3]
+    return from_arrays(lo, hi, wide.kind, wide.index, wide.count,
+                       np.take(tri, binary.perm, axis=0), binary.perm, width=width, check=check)
 
 
 def build_from_triangles(triangles, width: int = 6, **kw) -> BVH:
@@ -956,14 +956,23 @@ def _check_vertices(vertices, dtype):
     return v
 
 
-def _check_range(lo, hi, dtype):
+def _scene_bounds(lo, hi, compiled=True):
+    """The box around boxes lo, hi [P, 3] (P >= 1): float64 [3], [3] (exact)."""
+    if compiled:
+        from . import build_kernels
+
+        return build_kernels.scene_bounds(lo, hi)
+    return lo.min(axis=0).astype(np.float64), hi.max(axis=0).astype(np.float64)
+
+
+def _check_range(lo, hi, dtype, compiled=True):
     """Raise ValueError for a float32 scene (triangle boxes ``lo``, ``hi`` [F, 3]) outside
     :data:`FLOAT32_RANGE`, where traversal would miss hits silently (products under- or
     overflow) rather than fail. A scene of extent 0 (every vertex one point: nothing can be hit)
     is allowed."""
     if np.dtype(dtype) != np.float32 or not lo.size:
         return
-    low, high = lo.min(axis=0).astype(np.float64), hi.max(axis=0).astype(np.float64)
+    low, high = _scene_bounds(lo, hi, compiled)
     extent = float((high - low).max())
     big = float(np.maximum(-low, high).max())
     small_ok, big_ok = extent == 0 or extent >= FLOAT32_RANGE[0], big <= FLOAT32_RANGE[1]
@@ -989,54 +998,3 @@ def _check_faces(faces, n_vertices):
         raise ValueError(f"faces[{i}, {j}]={f[i, j]} is outside 0...{n_vertices - 1} "
                          f"({n_vertices} vertices)")
     return f
-
-
-# ---------------------------------------------------------------------------------------------
-# timing: python -m trail.build [mesh] [subdivisions]
-
-
-def _main(argv):
-    """Time build(check=False) phase by phase, then validate(), after one small build that
-    loads (or compiles) the compiled loops: ``python -m trail.build [mesh.ply] [subdivisions]
-    [width]``."""
-    import trimesh
-
-    path = argv[1] if len(argv) > 1 else "/work/shared/scenes/bunny.ply"
-    mesh = trimesh.load(path, force="mesh")
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    for _ in range(int(argv[2]) if len(argv) > 2 else 3):
-        v, f = trimesh.remesh.subdivide(v, f)
-    width = int(argv[3]) if len(argv) > 3 else 6
-    build(v, f[:8], width)  # the compiled loops: loaded from numba's cache, or compiled
-    clock = [(time.perf_counter(), time.process_time())]
-
-    def lap():
-        clock.append((time.perf_counter(), time.process_time()))
-        return clock[-1][0] - clock[-2][0]
-
-    from . import build_kernels
-
-    tri, lo, hi = build_kernels.triangles(_check_vertices(v, np.float32), _check_faces(f, v.shape[0]))
-    t_in = lap()
-    binary = binary_sah(lo, hi)
-    t_sah = lap()
-    wide = collapse(binary, width)
-    t_collapse = lap()
-    lo, hi = round_outward(wide.lo, wide.hi, np.float32)
-    bvh = from_arrays(lo, hi, wide.kind, wide.index, wide.count, tri[binary.perm], binary.perm,
-                      width=width, check=False)
-    t_out = lap()
-    bvh.validate()
-    t_check = lap()
-    wall, cpu = (clock[-2][i] - clock[0][i] for i in (0, 1))
-    print(f"{f.shape[0]} triangles, width {width}: build {wall:.2f} s wall, {cpu:.2f} s CPU "
-          f"(inputs {t_in:.2f} s, binary_sah {t_sah:.2f} s: {binary.num_nodes} nodes in "
-          f"{binary.levels} levels, collapse {t_collapse:.2f} s: {bvh.num_nodes} nodes, depth "
-          f"{bvh.depth}, arrays {t_out:.2f} s); validate {t_check:.2f} s wall, "
-          f"{clock[-1][1] - clock[-2][1]:.2f} s CPU")
-
-
-if __name__ == "__main__":
-    import sys
-
-    _main(sys.argv)

@@ -6,7 +6,9 @@
 * :func:`node_boxes`: its exact node boxes (:func:`trail.build._node_boxes`);
 * :func:`collapse`: :func:`trail.build.collapse` one wide node at a time (``compiled=False``:
   a level at a time);
-* :func:`triangles`: ``v[f]`` and the triangles' boxes in one pass.
+* :func:`triangles`: ``v[f]`` and the triangles' boxes in one pass;
+* :func:`scene_bounds`, :func:`open_area`: the scene's box and the binary nodes' areas, as the
+  numpy expressions compute them.
 
 :func:`levels` is not a different builder: it performs the numpy path's floating-point
 operations in the same order, so its tree equals the numpy path's, field for field
@@ -30,10 +32,14 @@ may be kept, as numpy's own reductions do not fix which). In particular:
 * ties: the lowest axis, then the lowest plane; the leaf test, the middle split of coincident
   centroids and the stable partition are those of :func:`trail.build._split_nodes`.
 
-Where the time goes (1.3M triangles, one core): about 50 ns per item and level, in roughly equal
-parts binning (three axes: a count and six minima each), the partition (nine float64 and an id
-moved) and the per-node sweeps. Compiled on first use and cached on disk beside this file
-(numba ``cache=True``): about 7 s the first time, then a fraction of a second per process.
+Where the time goes (1.3M triangles, one core): about 40 ns per item and level. Binning is about
+half of it (three axes: a count and six minima each; 20 ns an item on its own), the partition
+(six float64 and an int32 id moved) about a quarter, and the per-node work (clearing the bins,
+the sweeps, the costs) the rest: the nodes of at most 4 items hold 8% of the item-levels and
+take 14% of the time. A second set of bins for odd rows (half as many chained updates) and
+LLVM's SLP vectorizer (``NUMBA_SLP_VECTORIZE=1``) gave nothing measurable. Compiled on first
+use and cached on disk beside this file (numba ``cache=True``): about 7 s the first time, then
+a fraction of a second per process.
 """
 
 from __future__ import annotations
@@ -46,34 +52,39 @@ from .bvh import LEAF, NODE
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def geometry(lo, hi, mid, half):  # pragma: no cover - compiled
-    """[P, 9] normalised box lo, -hi and centroid of every primitive: the numpy path's
-    ``(lo - mid) / half``, ``(mid - hi) / half`` and ``0.5 * (lo' - (-hi)')``, element by
-    element (the same operations, so the same bits)."""
+    """[P, 6] normalised box lo and -hi of every primitive: the numpy path's ``(lo - mid) /
+    half`` and ``(mid - hi) / half``, element by element (the same operations, so the same
+    bits). Its centroids ``0.5 * (lo' - (-hi)')`` are recomputed where they are read
+    (:func:`_centroid`), the numpy path's operation again."""
     p = lo.shape[0]
-    g = np.empty((p, 9))
+    g = np.empty((p, 6))
     for r in range(p):
         for a in range(3):
-            x = (np.float64(lo[r, a]) - mid[a]) / half
-            y = (mid[a] - np.float64(hi[r, a])) / half
-            g[r, a] = x
-            g[r, 3 + a] = y
-            g[r, 6 + a] = 0.5 * (x - y)
+            g[r, a] = (np.float64(lo[r, a]) - mid[a]) / half
+            g[r, 3 + a] = (mid[a] - np.float64(hi[r, a])) / half
     return g
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _centroid(g, r, a):  # pragma: no cover - compiled
+    return 0.5 * (g[r, a] - g[r, 3 + a])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _bounds(g, first, last, out):  # pragma: no cover - compiled
-    """out[12]: the minima of columns 0 ... 5 and 6 ... 8, then the maxima of 6 ... 8, over rows
-    first ... last - 1 of g."""
+    """out[12]: the minima of columns 0 ... 5 of g and of the centroids, then the centroids'
+    maxima, over rows first ... last - 1."""
     for k in range(9):
         out[k] = np.inf
     for k in range(9, 12):
         out[k] = -np.inf
     for r in range(first, last):
-        for k in range(9):
+        for k in range(6):
             out[k] = min(out[k], g[r, k])
         for k in range(3):
-            out[9 + k] = max(out[9 + k], g[r, 6 + k])
+            x = _centroid(g, r, k)
+            out[6 + k] = min(out[6 + k], x)
+            out[9 + k] = max(out[9 + k], x)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -91,21 +102,47 @@ def _swept(m, s):  # pragma: no cover - compiled
     return _area(e0, e1, e2)
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _clear_bins(cnt, box, nbin):  # pragma: no cover - compiled
+    for a in range(3):
+        for t in range(nbin):
+            cnt[a, t] = 0
+            for k in range(6):
+                box[a, t, k] = np.inf
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _bin_item(g, r, c0, c1, c2, s0, s1, s2, top, cnt, box):  # pragma: no cover - compiled
+    """Row r of g into its bin on each axis: the count, and the minima of its 6 columns."""
+    b0 = min(max(np.int64((_centroid(g, r, 0) - c0) * s0), 0), top)
+    b1 = min(max(np.int64((_centroid(g, r, 1) - c1) * s1), 0), top)
+    b2 = min(max(np.int64((_centroid(g, r, 2) - c2) * s2), 0), top)
+    cnt[0, b0] += 1
+    cnt[1, b1] += 1
+    cnt[2, b2] += 1
+    for k in range(6):
+        x = g[r, k]
+        box[0, b0, k] = min(box[0, b0, k], x)
+        box[1, b1, k] = min(box[1, b1, k], x)
+        box[2, b2, k] = min(box[2, b2, k], x)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
     """Split every open node level by level, breadth-first, as :func:`trail.build.binary_sah`.
 
-    ``geom`` [P, 9] float64: every primitive's normalised box lo, -hi and centroid (the rows of
-    the numpy path's ``geom`` [9, P]; :func:`geometry`), used as one of the two buffers (so
-    overwritten). Returns left, right, start, count [B] int64 (breadth-first node order), perm
-    [P] int64 and nodes per level [L] int64.
+    ``geom`` [P, 6] float64: every primitive's normalised box lo and -hi (the rows of the numpy
+    path's ``geom[:6]``; :func:`geometry`), used as one of the two buffers (so overwritten).
+    Returns left, right, start, count [B] int64 (breadth-first node order), perm [P] int64 and
+    nodes per level [L] int64.
 
     Every node's items sit at its own rows start ... start + count - 1 of one of two buffers
     (the numpy path compacts them instead; the order within a node is the same); a level reads
     one buffer and partitions into the other, and a leaf's rows are its final ``perm`` rows.
     Each node's bounds (box and centroid bounds, :func:`_bounds`) come from its parent: the box
     as the union of the parent's bins on its side of the plane (min is exact, so these are the
-    minima over the node's items), the centroid bounds from the partition pass.
+    minima over the node's items), the centroid bounds from the partition pass. Every buffer is
+    allocated once, before the first level, and reused: a level allocates nothing.
     """
     p = geom.shape[0]
     cap = 2 * p
@@ -115,12 +152,20 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
     out_count = np.empty(cap, np.int64)
     per_level = np.empty(cap, np.int64)
     perm = np.empty(p, np.int64)
-    ids = (np.arange(p), np.empty(p, np.int64))
+    ids = (np.arange(p).astype(np.int32), np.empty(p, np.int32))
     gs = (geom, np.empty_like(geom))  # (the rows are overwritten)
-    seg_start = np.zeros(1, np.int64)
-    seg_count = np.full(1, p, np.int64)
-    nb = np.empty((1, 12))
-    _bounds(geom, 0, p, nb[0])
+    # per level, at most p open nodes (each holds an item): their rows and bounds, ping-pong
+    starts = (np.empty(p, np.int64), np.empty(p, np.int64))
+    counts = (np.empty(p, np.int64), np.empty(p, np.int64))
+    bounds = (np.empty((p, 12)), np.empty((p, 12)))
+    first_of = np.empty(p + 1, np.int64)
+    chunk_of = np.empty(p, np.int64)
+    split = np.empty(p, np.bool_)
+    n_left = np.empty(p, np.int64)
+    starts[0][0] = 0
+    counts[0][0] = p
+    _bounds(geom, 0, p, bounds[0][0])
+    s_n = 1
     n_out = 0
     n_levels = 0
     cnt = np.empty((3, bins), np.int64)
@@ -135,14 +180,14 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
         src = n_levels % 2
         g, g2 = gs[src], gs[1 - src]
         it, it2 = ids[src], ids[1 - src]
-        s_n = seg_count.size
+        seg_start, seg_count, nb = starts[src], counts[src], bounds[src]
+        new_start, new_count, nbc = starts[1 - src], counts[1 - src], bounds[1 - src]
         # whole-node runs of about `chunk` items, as trail.build._split_level cuts them:
         # searchsorted(ends, m, "left") + 1 for every multiple m of chunk below the total
-        first_of = np.zeros(s_n + 1, np.int64)
-        chunk_of = np.empty(s_n, np.int64)
         total = 0
         for i in range(s_n):
             total += seg_count[i]
+        first_of[0] = 0
         c_id = 0
         acc = 0
         nxt = chunk
@@ -157,11 +202,9 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
                 c_id += 1
                 first_of[c_id] = i + 1
         first_of[c_id + 1] = s_n
-        split = np.zeros(s_n, np.bool_)
-        n_left = np.zeros(s_n, np.int64)
-        nbc = np.empty((2 * s_n, 12))  # bounds of the children, two rows per split node
         n_split = 0
         for i in range(s_n):
+            split[i] = False
             c = seg_count[i]
             off = seg_start[i]
             if c == 1:  # a leaf whatever its cost
@@ -177,26 +220,12 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
             for a in range(3):
                 ext = bd[9 + a] - bd[6 + a]
                 scale[a] = nbin / ext if ext > 0 else 0.0
-            for a in range(3):
-                for t in range(nbin):
-                    cnt[a, t] = 0
-                    for k in range(6):
-                        box[a, t, k] = np.inf
+            _clear_bins(cnt, box, nbin)
             c0, c1, c2 = bd[6], bd[7], bd[8]
             s0, s1, s2 = scale[0], scale[1], scale[2]
             top = nbin - 1
             for r in range(off, off + c):
-                b0 = min(max(np.int64((g[r, 6] - c0) * s0), 0), top)
-                b1 = min(max(np.int64((g[r, 7] - c1) * s1), 0), top)
-                b2 = min(max(np.int64((g[r, 8] - c2) * s2), 0), top)
-                cnt[0, b0] += 1
-                cnt[1, b1] += 1
-                cnt[2, b2] += 1
-                for k in range(6):
-                    x = g[r, k]
-                    box[0, b0, k] = min(box[0, b0, k], x)
-                    box[1, b1, k] = min(box[1, b1, k], x)
-                    box[2, b2, k] = min(box[2, b2, k], x)
+                _bin_item(g, r, c0, c1, c2, s0, s1, s2, top, cnt, box)
             # swept areas, shifted as the numpy path's run of this chunk shifts them
             sl = span * np.float64(j)
             sr = span * np.float64(sc - 1 - j)
@@ -247,7 +276,7 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
                 nleft = c // 2
                 for r in range(off, off + c):
                     it2[r] = it[r]
-                    for k in range(9):
+                    for k in range(6):
                         g2[r, k] = g[r, k]
                 n_left[i] = nleft
                 _bounds(g2, off, off + nleft, nbc[2 * q_i])
@@ -274,7 +303,7 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
             wl = off
             wr = off + nleft
             for r in range(off, off + c):
-                b = min(max(np.int64((g[r, 6 + a] - ca) * sa), 0), top)
+                b = min(max(np.int64((_centroid(g, r, a) - ca) * sa), 0), top)
                 if b <= plane:
                     w = wl
                     wl += 1
@@ -284,14 +313,15 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
                     wr += 1
                     q = 1
                 it2[w] = it[r]
-                for k in range(9):
+                for k in range(6):
                     g2[w, k] = g[r, k]
                 for k in range(3):
-                    x = g[r, 6 + k]
+                    x = _centroid(g, r, k)
                     side[q, 6 + k] = min(side[q, 6 + k], x)
                     side[q, 9 + k] = max(side[q, 9 + k], x)
-            nbc[2 * q_i, :] = side[0, :]
-            nbc[2 * q_i + 1, :] = side[1, :]
+            for k in range(12):
+                nbc[2 * q_i, k] = side[0, k]
+                nbc[2 * q_i + 1, k] = side[1, k]
         # children of the split nodes, numbered after this level
         base = n_out
         q = 0
@@ -299,6 +329,9 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
             if split[i]:
                 out_left[n_out + i] = base + s_n + 2 * q
                 out_right[n_out + i] = base + s_n + 2 * q + 1
+                st, c, nl = seg_start[i], seg_count[i], n_left[i]
+                new_start[2 * q], new_count[2 * q] = st, nl
+                new_start[2 * q + 1], new_count[2 * q + 1] = st + nl, c - nl
                 q += 1
             else:
                 out_left[n_out + i] = -1
@@ -310,17 +343,7 @@ def levels(geom, max_leaf, bins, span, chunk):  # pragma: no cover - compiled
         n_levels += 1
         if n_split == 0:
             break
-        new_start = np.empty(2 * n_split, np.int64)
-        new_count = np.empty(2 * n_split, np.int64)
-        q = 0
-        for i in range(s_n):
-            if split[i]:
-                st, c, nl = seg_start[i], seg_count[i], n_left[i]
-                new_start[2 * q], new_count[2 * q] = st, nl
-                new_start[2 * q + 1], new_count[2 * q + 1] = st + nl, c - nl
-                q += 1
-        nb = nbc[:2 * n_split]
-        seg_start, seg_count = new_start, new_count
+        s_n = 2 * n_split
     # views, not copies: the unused tail was never written, so it holds no pages
     return (out_left[:n_out], out_right[:n_out], out_start[:n_out], out_count[:n_out], perm,
             per_level[:n_levels])
@@ -367,6 +390,35 @@ def triangles(v, f):  # pragma: no cover - compiled
             lo[i, a] = min(min(x0, x1), x2)
             hi[i, a] = max(max(x0, x1), x2)
     return tri, lo, hi
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def scene_bounds(lo, hi):  # pragma: no cover - compiled
+    """``lo.min(axis=0)`` and ``hi.max(axis=0)`` of boxes [P, 3] (P >= 1) as float64 (exact),
+    in one pass over the rows."""
+    low = np.full(3, np.inf)
+    high = np.full(3, -np.inf)
+    for r in range(lo.shape[0]):
+        for a in range(3):
+            low[a] = min(low[a], np.float64(lo[r, a]))
+            high[a] = max(high[a], np.float64(hi[r, a]))
+    return low, high
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def open_area(left, lo, hi):  # pragma: no cover - compiled
+    """:func:`trail.build.surface_area` of every binary interior node (``left >= 0``), -inf for
+    a leaf: the numpy expression's operations in its order, so the same bits."""
+    out = np.empty(left.shape[0])
+    for b in range(left.shape[0]):
+        if left[b] < 0:
+            out[b] = -np.inf
+            continue
+        d0 = max(hi[b, 0] - lo[b, 0], 0.0)
+        d1 = max(hi[b, 1] - lo[b, 1], 0.0)
+        d2 = max(hi[b, 2] - lo[b, 2], 0.0)
+        out[b] = 2.0 * (d0 * d1 + d1 * d2 + d2 * d0)
+    return out
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -1,7 +1,8 @@
 """R(k) against F against brute force on real meshes, bit for bit, and the public contract.
 
-Each (width, k) pair is one compiled traversal; rays are padded to one shape so the compiles
-are shared across meshes.
+Each (width, k) pair is one compiled traversal, shared by the meshes: their BVHs are padded to
+one layout per width (nodes, triangles and depth) and their rays have one shape, and each such
+test checks every mesh, so the program is compiled once in the process that runs it.
 """
 
 from __future__ import annotations
@@ -31,12 +32,13 @@ def mesh(name):
 
 @functools.lru_cache(maxsize=None)
 def bvh_of(name, width):
-    """The mesh's BVH padded to one layout per width (all MESHES share it): one compile per
-    traversal configuration instead of one per mesh."""
+    """The mesh's BVH padded to one layout per width (all MESHES share it: node and triangle rows,
+    depth and max_leaf): one compile per traversal configuration instead of one per mesh."""
     built = {m: trail.build(*mesh(m), width=width) for m in MESHES}
-    nodes = next_bucket(max(b.num_nodes for b in built.values()))
-    tris = next_bucket(max(b.num_triangles for b in built.values()))
-    return pad(built[name], nodes=nodes, triangles=tris)
+    return pad(built[name], nodes=next_bucket(max(b.num_nodes for b in built.values())),
+               triangles=next_bucket(max(b.num_triangles for b in built.values())),
+               depth=max(b.depth for b in built.values()),
+               max_leaf=max(b.max_leaf for b in built.values()))
 
 
 @functools.lru_cache(maxsize=None)
@@ -69,35 +71,44 @@ def reference(name, width):
     return trail.closest_hit_full_stack(bvh_of(name, width), o, d, stats=True)
 
 
-@pytest.mark.parametrize("name", MESHES)
+def test_meshes_share_one_layout_per_width():
+    # what lets each traversal below compile once for all MESHES
+    from trail import buckets
+
+    for width in WIDTHS:
+        shapes = {m: buckets.shape_of(bvh_of(m, width)) for m in MESHES}
+        assert len({tuple(sorted(x.items())) for x in shapes.values()}) == 1, (width, shapes)
+
+
 @pytest.mark.parametrize("width", WIDTHS)
-def test_full_stack_equals_brute_force(name, width):
-    o, d = ray_set(name)
-    bvh = bvh_of(name, width)
-    ref = reference(name, width)
-    assert (np.asarray(ref.prim) >= 0).mean() > 0.5, "the ray set should hit the mesh often"
-    assert_same_hit(ref, trail.closest_hit_brute_force(bvh, o, d), f"F vs brute force, {name} N={width}")
-    assert_same_hit(ref, trail.closest_hit_full_stack(bvh, o, d, cull=True), f"F vs F+cull, {name} N={width}")
+def test_full_stack_equals_brute_force(width):
+    for name in MESHES:
+        o, d = ray_set(name)
+        bvh = bvh_of(name, width)
+        ref = reference(name, width)
+        assert (np.asarray(ref.prim) >= 0).mean() > 0.5, f"the ray set should hit {name} often"
+        assert_same_hit(ref, trail.closest_hit_brute_force(bvh, o, d), f"F vs brute force, {name} N={width}")
+        assert_same_hit(ref, trail.closest_hit_full_stack(bvh, o, d, cull=True), f"F vs F+cull, {name} N={width}")
 
 
-@pytest.mark.parametrize("name", MESHES)
 @pytest.mark.parametrize("width", WIDTHS)
 @pytest.mark.parametrize("k", KS)
-def test_restart_trail_equals_full_stack(name, width, k):
-    o, d = ray_set(name)
-    bvh = bvh_of(name, width)
-    ref = reference(name, width)
-    hit = trail.closest_hit(bvh, o, d, stack_size=k, stats=True)
-    assert_same_hit(hit, ref, f"R({k}) vs F, {name} N={width}")
-    s = hit.stats
-    assert not bool(np.asarray(s.exhausted).any())
-    assert int(np.asarray(s.max_stack).max()) <= k
-    if k >= int(np.asarray(ref.stats.max_stack).max()):
-        # the short stack never overflows: no restarts and F's steps exactly
-        assert int(np.asarray(s.restarts).max()) == 0
-        np.testing.assert_array_equal(np.asarray(s.steps), np.asarray(ref.stats.steps))
-    if k == 0:
-        assert int(np.asarray(s.restarts).sum()) > 0, "a stackless traversal must restart on this mesh"
+def test_restart_trail_equals_full_stack(width, k):
+    for name in MESHES:
+        o, d = ray_set(name)
+        bvh = bvh_of(name, width)
+        ref = reference(name, width)
+        hit = trail.closest_hit(bvh, o, d, stack_size=k, stats=True)
+        assert_same_hit(hit, ref, f"R({k}) vs F, {name} N={width}")
+        s = hit.stats
+        assert not bool(np.asarray(s.exhausted).any()), name
+        assert int(np.asarray(s.max_stack).max()) <= k, name
+        if k >= int(np.asarray(ref.stats.max_stack).max()):
+            # the short stack never overflows: no restarts and F's steps exactly
+            assert int(np.asarray(s.restarts).max()) == 0, name
+            np.testing.assert_array_equal(np.asarray(s.steps), np.asarray(ref.stats.steps), err_msg=name)
+        if k == 0:
+            assert int(np.asarray(s.restarts).sum()) > 0, f"a stackless traversal must restart on {name}"
 
 
 @pytest.mark.parametrize("cull", ["distance", "parent"])

@@ -519,24 +519,32 @@ def test_to_topology_needs_dense_prim_ids(bunny_bvhs):
         to_topology(shifted)
 
 
-@pytest.mark.parametrize("method", ["morton", "ploc"])
 @pytest.mark.parametrize("width", [4, 8])
-def test_restart_trail_equals_full_stack_equals_brute_force_on_each_builders_tree(method, width):
+def test_restart_trail_equals_full_stack_equals_brute_force_on_each_builders_tree(width):
+    # the Morton and PLOC trees padded to one layout (node and triangle rows, depth, max_leaf):
+    # each traversal compiles once for both trees
     from properties import rays
     from tests.test_traversal import assert_same_hit
     from trail import scene
+    from trail.bvh import next_bucket, pad
 
     v, f = scene.load(scene.scene_path("box"))
-    bvh = build(v, f, width, method=method)
+    built = {method: build(v, f, width, method=method) for method in ("morton", "ploc")}
+    layout = dict(nodes=next_bucket(max(b.num_nodes for b in built.values())),
+                  triangles=next_bucket(max(b.num_triangles for b in built.values())),
+                  depth=max(b.depth for b in built.values()),
+                  max_leaf=max(b.max_leaf for b in built.values()))
     o1, d1 = rays.camera_rays(v, 256, seed=1)
     o2, d2 = rays.random_rays(v, 256, seed=2)
     o, d = np.concatenate([o1, o2]), np.concatenate([d1, d2])
-    ref = trail.closest_hit_full_stack(bvh, o, d)
-    assert (np.asarray(ref.prim) >= 0).mean() > 0.3
-    what = f"{method} tree, N={width}"
-    assert_same_hit(ref, trail.closest_hit_brute_force(bvh, o, d), f"F vs brute force, {what}")
-    for k in (0, 5):
-        assert_same_hit(trail.closest_hit(bvh, o, d, stack_size=k), ref, f"R({k}) vs F, {what}")
+    for method, tree in built.items():
+        bvh = pad(tree, **layout)
+        ref = trail.closest_hit_full_stack(bvh, o, d)
+        assert (np.asarray(ref.prim) >= 0).mean() > 0.3
+        what = f"{method} tree, N={width}"
+        assert_same_hit(ref, trail.closest_hit_brute_force(bvh, o, d), f"F vs brute force, {what}")
+        for k in (0, 5):
+            assert_same_hit(trail.closest_hit(bvh, o, d, stack_size=k), ref, f"R({k}) vs F, {what}")
 
 
 @pytest.mark.parametrize("method, width", [("morton", w) for w in (2, 4, 8, 16)]

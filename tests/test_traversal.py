@@ -112,8 +112,7 @@ def test_restart_trail_equals_full_stack(width, k):
 
 
 @pytest.mark.parametrize("cull", ["distance", "parent"])
-@pytest.mark.parametrize("width", (2, 16))
-@pytest.mark.parametrize("k", (1, 5))
+@pytest.mark.parametrize("width,k", [(2, 1), (16, 5)])  # (one compile each)
 def test_stack_culling_variants_equal_full_stack(cull, width, k):
     o, d = ray_set("bunny")
     hit = trail.closest_hit(bvh_of("bunny", width), o, d, stack_size=k, cull=cull)

@@ -9,7 +9,8 @@ Arguments: a mesh file (or ``sphere``), how many times to subdivide it (for ``sp
 icosphere's subdivisions), the width. Each phase is timed ``--repeats`` times (best). Phases:
 inputs (the argument checks, the triangle gather with its boxes, the range check),
 ``binary_sah``, ``collapse``, arrays (outward rounding, the leaf-order gather, the BVH), then
-``validate``; the last line is the whole ``trail.build`` (validation included) and its
+``validate`` (and, for comparison, its numpy checks alone: ``validate(bvh, compiled=False)``);
+the last line is the whole ``trail.build`` (validation included) and its
 triangles per second.
 """
 
@@ -27,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # this checkout's trail
 
 from trail import build_kernels  # noqa: E402
-from trail.bvh import from_arrays  # noqa: E402
+from trail.bvh import from_arrays, validate  # noqa: E402
 from trail.scene import shared_scenes  # noqa: E402
 
 tb = importlib.import_module("trail.build")  # the module (trail.build is also the function)
@@ -70,6 +71,8 @@ def phases(v, f, width):
     out["arrays"] = lap()
     bvh.validate()
     out["validate"] = lap()
+    validate(bvh, compiled=False)
+    out["validate_numpy"] = lap()
     return out, binary, bvh
 
 
@@ -93,13 +96,17 @@ def main(argv=None):
         t = time.perf_counter()
         tb.build(v, f, args.width)
         whole = min(whole, time.perf_counter() - t)
-    build_s = sum(x for k, x in best.items() if k != "validate")
-    print(f"{f.shape[0]} triangles, width {args.width}, best of {args.repeats}: build {build_s:.2f} s "
-          f"(inputs {best['inputs']:.2f} s, binary_sah {best['binary_sah']:.2f} s: "
-          f"{binary.num_nodes} nodes in {binary.levels} levels, collapse {best['collapse']:.2f} s: "
-          f"{bvh.num_nodes} nodes, depth {bvh.depth}, arrays {best['arrays']:.2f} s); "
-          f"validate {best['validate']:.2f} s")
-    print(f"trail.build (validation included): {whole:.2f} s, {f.shape[0] / whole / 1e6:.2f}M triangles/s")
+    build_s = sum(x for k, x in best.items() if not k.startswith("validate"))
+
+    def ms(x):
+        return f"{x * 1e3:.1f} ms"
+
+    print(f"{f.shape[0]} triangles, width {args.width}, best of {args.repeats}: build {ms(build_s)} "
+          f"(inputs {ms(best['inputs'])}, binary_sah {ms(best['binary_sah'])}: {binary.num_nodes} "
+          f"nodes in {binary.levels} levels, collapse {ms(best['collapse'])}: {bvh.num_nodes} "
+          f"nodes, depth {bvh.depth}, arrays {ms(best['arrays'])}); validate {ms(best['validate'])} "
+          f"(the numpy checks alone, compiled=False: {ms(best['validate_numpy'])})")
+    print(f"trail.build (validation included): {ms(whole)}, {f.shape[0] / whole / 1e6:.2f}M triangles/s")
 
 
 if __name__ == "__main__":

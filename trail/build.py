@@ -41,9 +41,10 @@ Where the time goes (``python scripts/build_phases.py``: the phases of ``build``
 then ``validate``; numbers in the README's "Build speed" section, from
 ``python scripts/build_speed.py``): on a million triangles most of it is the level loop of
 :func:`binary_sah` (about 20 levels, each touching every open triangle once to bin it on three
-axes and once to move it), then validation, then the collapse. The first build in a process
-loads the compiled loops from numba's cache beside :mod:`trail.build_kernels` (compiling them,
-about 7 s, when it is empty).
+axes and once to move it, about 85% of the build), then the collapse, the arrays and the
+validation (a compiled pass, :mod:`trail.validity`). The first build in a process loads the
+compiled loops from numba's cache beside :mod:`trail.build_kernels` and :mod:`trail.validity`
+(compiling them, about 7.6 s, when it is empty).
 """
 
 from __future__ import annotations

@@ -183,7 +183,7 @@ def validate(bvh: BVH, *, compiled: bool = True) -> None:
     violation (node, slot and the values involved).
 
     ``compiled``: the verdict comes from one compiled pass first (:func:`trail.validity.holds`,
-    numba; about 4x as fast on a million triangles), and the numpy checks, which name
+    numba; 3-4x as fast on a million triangles), and the numpy checks, which name
     the violation, run only when it finds one. ``False``: the numpy checks alone (the reference
     that ``tests/test_validate.py`` holds the compiled verdict to). Arrays of other dtypes than
     the builders' (int8 kinds; int32 or int64 indices, counts and prim; float32 or float64) are

@@ -22,9 +22,10 @@ triangle and every child a used slot; it is checked anyway, as numpy checks it.)
 
 ``tests/test_validate.py`` holds the two to the same verdict: on valid trees of every builder and
 width, on each of its planted violations, and on random corruptions of small trees.
-On the 1.3M-triangle sphere (width 8, one core) the pass takes about 0.07 s, against 0.31 s for
-the numpy checks (``validate(bvh, compiled=False)``); on a 3,476-triangle mesh 0.17 ms against
-1 ms, most of it the numpy checks' per-level calls.
+``python scripts/build_phases.py`` times both: on a million triangles (bunny subdivided, and the
+1.3M-triangle sphere; width 8, one core) 52 and 91 ms against 212 and 291 ms for the numpy
+checks alone (``validate(bvh, compiled=False)``), on a 3,476-triangle mesh 0.1 ms against 1 ms
+(there the numpy checks' time is their per-level calls).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def holds(kind, index, count, lo, hi, tri, prim, depth, max_leaf):  # pragma: no
     m, n = kind.shape
     p = tri.shape[0]
     inf = np.inf
-    ok = True  # (accumulated without branching: these loops vectorise)
+    ok = True  # (the box and vertex comparisons accumulate: one test after each pass)
     for i in range(m):
         for s in range(n):
             k = kind[i, s]

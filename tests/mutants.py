@@ -9,7 +9,6 @@ import contextlib
 import jax.numpy as jnp
 
 from trail import intersect, order, restart_trail, short_stack, visit
-from trail.bvh import EMPTY
 
 
 @contextlib.contextmanager
@@ -40,8 +39,8 @@ def wrong_level_on_pop():
 def overflow_drops_newest():
     """A push onto a full short stack discards the new entries instead of the oldest ones."""
     def make(orig):
-        def push_many(st, n_push, entry, k):
-            return orig(st, jnp.minimum(n_push, jnp.maximum(k - st.size, 0)), entry, k)
+        def push_many(st, n_push, entry, k, **kw):
+            return orig(st, jnp.minimum(n_push, jnp.maximum(k - st.size, 0)), entry, k, **kw)
         return push_many
     return patched(short_stack, "push_many", make)
 
@@ -50,19 +49,22 @@ def strict_cull():
     """The cull test uses t_entry < bound instead of <=: children whose entry distance equals
     the (inflated) best hit are dropped."""
     def make(orig):
-        def box_entry(ray, lo, hi, t_best):
-            t_entry, hit = orig(ray, lo, hi, t_best)
-            return t_entry, hit & (t_entry < intersect.cull_bound(t_best, ray.zero))
-        return box_entry
-    return patched(intersect, "box_entry", make)
+        def slab(ray, lo, hi, bound):
+            t_entry, hit = orig(ray, lo, hi, bound)
+            return t_entry, hit & (t_entry < bound)
+        return slab
+    return patched(intersect, "slab", make)
 
 
 def no_slot_tiebreak():
     """Children are sorted by entry distance only: equal distances get equal ranks."""
     def make(orig):
         def ranks(t_entry, hit):
-            before = t_entry[None, :] < t_entry[:, None]
-            return jnp.sum(before & hit[None, :], axis=1).astype(jnp.int32), jnp.sum(hit).astype(jnp.int32)
+            if not isinstance(t_entry, list):  # the compact layout: arrays [N]
+                before = t_entry[None, :] < t_entry[:, None]
+                return jnp.sum(before & hit[None, :], axis=1).astype(jnp.int32), jnp.sum(hit).astype(jnp.int32)
+            rank = [sum(((tj < ti) & hj).astype(jnp.int32) for tj, hj in zip(t_entry, hit)) for ti in t_entry]
+            return rank, sum(h.astype(jnp.int32) for h in hit)
         return ranks
     return patched(order, "ranks", make)
 
@@ -70,12 +72,19 @@ def no_slot_tiebreak():
 def empty_slot_hit_by_axis_rays():
     """An EMPTY slot counts as hit for rays with a zero direction component."""
     def make(orig):
-        def visit_node(bvh, ray, node, t_limit):
-            v = orig(bvh, ray, node, t_limit)
-            extra = (bvh.kind[node] == EMPTY) & jnp.any(ray.dir == 0)
-            hit = v.hit | extra
-            rank, m = order.ranks(jnp.where(extra, 0.0, v.t_entry).astype(v.t_entry.dtype), hit)
-            return v._replace(hit=hit, rank=rank, m=m)
+        def visit_node(tab, ray, node, t_limit):
+            v = orig(tab, ray, node, t_limit)
+            axis = (ray.dir[0] == 0) | (ray.dir[1] == 0) | (ray.dir[2] == 0)
+            if not isinstance(v.hit, list):  # the compact layout: arrays [N]
+                extra = (v.refs == 0) & axis  # ref 0: an EMPTY slot
+                hit = v.hit | extra
+                t_entry = jnp.where(extra, jnp.zeros_like(v.t_entry), v.t_entry)
+            else:
+                extra = [(r == 0) & axis for r in v.refs]
+                hit = [h | x for h, x in zip(v.hit, extra)]
+                t_entry = [jnp.where(x, jnp.zeros_like(t), t) for t, x in zip(v.t_entry, extra)]
+            rank, m = order.ranks(t_entry, hit)
+            return v._replace(t_entry=t_entry, hit=hit, rank=rank, m=m)
         return visit_node
     return patched(visit, "visit_node", make)
 

@@ -24,15 +24,15 @@ def _select(need, x, y):
 
 
 @pytest.mark.parametrize("pattern", ["none", "one", "few", "half", "most", "all"])
-@pytest.mark.parametrize("fractions", [(), (1 / 8, 1 / 4, 1 / 2)])
-def test_only_where_under_vmap_equals_the_select(pattern, fractions):
+@pytest.mark.parametrize("bucket", [None, 1 / 8, 1 / 4])
+def test_only_where_under_vmap_equals_the_select(pattern, bucket):
     n = 2 * lanes.MIN_PACK  # packing is used from MIN_PACK lanes on
     rng = np.random.default_rng(0)
     share = {"none": 0, "one": 1 / n, "few": 0.1, "half": 0.5, "most": 0.9, "all": 1}[pattern]
     need = jnp.asarray(rng.random(n) < share) if pattern not in ("one",) else jnp.arange(n) == 37
     x = jnp.asarray(rng.normal(size=n), jnp.float32)
     y = jnp.asarray(rng.normal(size=n), jnp.float32)
-    got = jax.jit(jax.vmap(lambda c, a, b: lanes.only_where(_fn, _skip, c, a, b, fractions=fractions)))(need, x, y)
+    got = jax.jit(jax.vmap(lambda c, a, b: lanes.only_where(_fn, _skip, c, a, b, bucket=bucket)))(need, x, y)
     want = jax.vmap(_select)(need, x, y)
     for g, w in zip(got, want):
         assert g.dtype == w.dtype and g.shape == w.shape

@@ -36,7 +36,7 @@ def iteration_cap(bvh: BVH) -> int:
 
 def trace(bvh: BVH, ray: intersect.Ray, **config) -> Trace:
     """Trace one ray to the end; ``config`` as for :func:`kernel`."""
-    return lanes.run_one(kernel(bvh, dtype=ray.org.dtype, **config), ray)
+    return lanes.run_one(kernel(bvh, dtype=ray.dtype, **config), ray)
 
 
 def kernel(bvh: BVH, *, cull, intersector: str, query, record: int, dtype=jnp.float32):
@@ -49,6 +49,8 @@ def kernel(bvh: BVH, *, cull, intersector: str, query, record: int, dtype=jnp.fl
     st0 = short_stack.empty(cap_stack, cap_stack, with_last=False, with_dist=with_dist, dtype=dt)
     q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
     cap = iteration_cap(bvh)
+    # see trail.restart.kernel: per slot for a static configuration, else the compact rows
+    tab = visit.tables(bvh, slots=isinstance(cull, bool) and isinstance(query, str))
 
     def init(ray):
         valid = ray.tmax >= ray.tmin
@@ -63,8 +65,8 @@ def kernel(bvh: BVH, *, cull, intersector: str, query, record: int, dtype=jnp.fl
         lim = visit.limit(ray, q, query)
         is_node = (mode == VISIT) & (cur >= 0)
         is_leaf = (mode == VISIT) & (cur < 0)
-        v = visit.visit_node(bvh, ray, jnp.maximum(cur, 0), lim)
-        q, prims = visit.visit_leaf(bvh, ray, cur, q, lim, is_leaf, intersector, query)
+        v = visit.visit_node(tab, ray, jnp.maximum(cur, 0), lim)
+        q, prims = visit.visit_leaf(tab, bvh.max_leaf, ray, cur, q, lim, is_leaf, intersector, query)
         rec = visit.record_leaf(rec, is_leaf, cur)
 
         descend = is_node & (v.m >= 1)
@@ -74,7 +76,7 @@ def kernel(bvh: BVH, *, cull, intersector: str, query, record: int, dtype=jnp.fl
             ref, dist = visit.child_at(v, v.m - 1 - e)
             return ref, jnp.zeros(e.shape, bool), dist
 
-        pushed = short_stack.push_many(st, n_push, entry, cap_stack)
+        pushed = short_stack.push_many(st, n_push, entry, cap_stack, most=bvh.width - 1)
         near_ref, _ = visit.child_at(v, jnp.asarray(0, jnp.int32))
         stats = visit.count_visit(stats, is_node, is_leaf, prims, pushed.size)
 

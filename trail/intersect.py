@@ -1,7 +1,15 @@
 """The one ray-box and ray-triangle code path that every traversal and the brute force use.
 
-All functions here work on ONE ray (vmap happens at the API edge). A miss is t = +inf inside;
-the public boundary turns it into prim = -1.
+Everything here is elementwise: a point or a vector is a tuple of three coordinate arrays
+(:data:`Vec`), a triangle three such vertices, and every array of a call broadcasts against every
+other. The same function therefore serves one ray against the K slots of a node or the K
+triangles of a leaf (ray fields of shape [], coordinates [K]: the one-ray kernels of
+:mod:`trail.restart` and :mod:`trail.full_stack`, and the brute force), and a pool of lanes
+against one slot or one triangle each (every field [lanes]: :mod:`trail.pool`). One formula,
+one order of operations, so both return the same bits. The array-shaped entry points
+(:func:`box_entry`, :func:`triangles`, :func:`test_leaf`) take [K, 3] boxes and [K, 3, 3]
+triangles and split them into coordinates. A miss is t = +inf inside; the public boundary
+turns it into prim = -1.
 
 Rounding is named where it is handled:
 - the slab test's far distance is scaled by ``1 + 2 gamma(3)`` (Ize, JCGT 2013) so that a box
@@ -10,10 +18,10 @@ Rounding is named where it is handled:
   the current best hit is never culled by it (the restart trail's counters stay valid when hits
   lie on box faces: see ALGORITHM.md, "A shrinking ray removes children only from the far end");
 - a triangle hit's distance is never below the entry distance of the triangle's own bounding box
-  as :func:`box_entry` computes it (:func:`triangles` clamps it there, see
-  :func:`clamp_to_entry`), so the cull test is conservative with respect to the triangle test by
-  construction, whatever the triangle test's error (the ``2 gamma(3)`` slack alone is not enough:
-  on axis-aligned geometry Woop's T / det was up to ~1e-3 relative below the entry);
+  as :func:`slab` computes it (:func:`clamp_to_entry`), so the cull test is conservative with
+  respect to the triangle test by construction, whatever the triangle test's error (the
+  ``2 gamma(3)`` slack alone is not enough: on axis-aligned geometry Woop's T / det was up to
+  ~1e-3 relative below the entry);
 - the watertight test takes t from the plane through the triangle's own edges
   (:func:`plane_distance`), whose error does not grow with the triangle's size over the hit
   distance as T / det's does; where that plane is degenerate (not finite: a zero-area sliver
@@ -25,12 +33,15 @@ Rounding is named where it is handled:
   without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products),
   so a ray through a shared edge or vertex is decided consistently by all triangles around it;
 - a hit at t = -0.0 is reported as +0.0, so ties at t = 0 (rays starting on a surface) give the
-  same bits whatever order a traversal meets the tied triangles in.
+  same bits whatever order a traversal meets the tied triangles in;
+- every product that feeds an add goes through :func:`rounded`, so no program contracts it
+  into an FMA (F, R(k), the pool and the brute force are different XLA programs).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import NamedTuple, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -41,29 +52,50 @@ from . import lanes
 WATERTIGHT, MOLLER_TRUMBORE = "watertight", "moller-trumbore"
 INTERSECTORS = (WATERTIGHT, MOLLER_TRUMBORE)
 
+Vec = Tuple[jax.Array, jax.Array, jax.Array]
+"""x, y, z: three arrays of one shape (or broadcastable shapes)."""
+
 
 def gamma(n: int, dtype) -> float:
     eps = float(np.finfo(dtype).eps) / 2  # unit roundoff
     return n * eps / (1 - n * eps)
 
 
-class Ray(NamedTuple):
-    """One ray with everything the tests precompute from it. The same Ray feeds every test of
-    every re-descent, so restarts see bit-identical child orders and hit decisions."""
+def vec(a) -> Vec:
+    """The coordinates of an array [..., 3] (a tuple is returned as it is)."""
+    if isinstance(a, tuple):
+        return a
+    return a[..., 0], a[..., 1], a[..., 2]
 
-    org: jax.Array  # [3]
-    dir: jax.Array  # [3]
-    inv: jax.Array  # [3] 1/dir (+-inf for a zero component)
-    tmin: jax.Array  # []
-    tmax: jax.Array  # [] (-inf for an invalid ray: nothing is ever hit)
+
+def vertices(tri) -> Tuple[Vec, Vec, Vec]:
+    """The three vertices of triangles [..., 3, 3] (vertex, axis) as coordinate tuples."""
+    return vec(tri[..., 0, :]), vec(tri[..., 1, :]), vec(tri[..., 2, :])
+
+
+class Ray(NamedTuple):
+    """One ray (or one per lane: every field of one shape) with everything the tests precompute
+    from it. The same Ray feeds every test of every re-descent, so restarts see bit-identical
+    child orders and hit decisions."""
+
+    org: Vec
+    dir: Vec
+    inv: Vec  # 1/dir (+-inf for a zero component)
+    tmin: jax.Array
+    tmax: jax.Array  # -inf for an invalid ray: nothing is ever hit
+    zero: jax.Array  # unsigned 0 for a valid ray: the operand of the rounding barrier
+    one: jax.Array  # 1.0 in the ray's dtype, from zero at run time: the operand of :func:`trail.lanes.keep`
     # watertight shear (Woop, Benthin, Wald 2013): axis permutation and shear constants
-    zero: jax.Array  # [] unsigned 0 for a valid ray: the operand of the rounding barrier
     kx: jax.Array
     ky: jax.Array
     kz: jax.Array
     sx: jax.Array
     sy: jax.Array
     sz: jax.Array
+
+    @property
+    def dtype(self):
+        return self.tmin.dtype
 
 
 def _order_key(x):
@@ -76,29 +108,41 @@ def _order_key(x):
     return jnp.where(i < 0, -mag, mag)
 
 
+def _dominant(a: Vec):
+    """The first axis of largest |a| (numpy's argmax rule): 0, 1 or 2, int32."""
+    x, y, z = (jnp.abs(c) for c in a)
+    return jnp.where((x >= y) & (x >= z), 0, jnp.where(y >= z, 1, 2)).astype(jnp.int32)
+
+
 def make_ray(org, dir, tmin, tmax) -> Ray:
-    """Precompute one ray. A ray with a NaN or inf component, a zero direction, a NaN tmin/tmax
-    or tmin > tmax is invalid: its tmax becomes -inf and every test misses."""
-    dt = org.dtype
+    """Precompute one ray (or one per lane). ``org``, ``dir``: [..., 3] arrays or :data:`Vec`
+    tuples. A ray with a NaN or inf component, a zero direction, a NaN tmin/tmax or
+    tmin > tmax is invalid: its tmax becomes -inf and every test misses."""
+    org, dir = vec(org), vec(dir)
+    dt = org[0].dtype
     tmin, tmax = jnp.asarray(tmin, dt), jnp.asarray(tmax, dt)
-    finite = jnp.all(jnp.isfinite(org)) & jnp.all(jnp.isfinite(dir)) & jnp.any(dir != 0)
+    finite = jnp.isfinite(org[0]) & jnp.isfinite(org[1]) & jnp.isfinite(org[2])
+    finite = finite & jnp.isfinite(dir[0]) & jnp.isfinite(dir[1]) & jnp.isfinite(dir[2])
+    finite = finite & ((dir[0] != 0) | (dir[1] != 0) | (dir[2] != 0))
     valid = finite & ~jnp.isnan(tmin) & ~jnp.isnan(tmax) & (_order_key(tmin) <= _order_key(tmax))
-    tmax = jnp.where(valid, tmax, -jnp.inf).astype(dt)
-    tmin = jnp.where(valid, tmin, jnp.inf).astype(dt)
-    safe_dir = jnp.where(valid, dir, jnp.ones_like(dir))
-    inv = 1.0 / safe_dir  # exact +-inf for +-0 components
-    kz = jnp.argmax(jnp.abs(safe_dir)).astype(jnp.int32)
-    kx = (kz + 1) % 3
-    ky = (kx + 1) % 3
-    dz = _axis(safe_dir, kz)
-    # keep the winding: swap kx, ky when the dominant component is negative
-    kx, ky = jnp.where(dz < 0, ky, kx), jnp.where(dz < 0, kx, ky)
-    sx = _axis(safe_dir, kx) / dz
-    sy = _axis(safe_dir, ky) / dz
-    sz = jnp.asarray(1.0, dt) / dz
     utype = jnp.uint64 if dt == jnp.float64 else jnp.uint32
     zero = (~valid).astype(utype)
-    return Ray(org, dir, inv, tmin, tmax, zero, kx, ky, kz, sx, sy, sz)
+    one = (zero | 1).astype(dt)
+    valid = lanes.keep(valid, one)  # read by every field below
+    tmax = jnp.where(valid, tmax, -jnp.inf).astype(dt)
+    tmin = jnp.where(valid, tmin, jnp.inf).astype(dt)
+    safe = tuple(jnp.where(valid, c, jnp.ones_like(c)) for c in dir)
+    inv = tuple(1.0 / c for c in safe)  # exact +-inf for +-0 components
+    kz = lanes.keep(_dominant(safe), one, small=True)
+    kx = (kz + 1) % 3
+    ky = (kx + 1) % 3
+    dz = pick(safe, kz)
+    # keep the winding: swap kx, ky when the dominant component is negative
+    kx, ky = jnp.where(dz < 0, ky, kx), jnp.where(dz < 0, kx, ky)
+    sx = pick(safe, kx) / dz
+    sy = pick(safe, ky) / dz
+    sz = jnp.asarray(1.0, dt) / dz
+    return Ray(org, dir, inv, tmin, tmax, zero, one, kx, ky, kz, sx, sy, sz)
 
 
 def rounded(x, zero):
@@ -113,6 +157,12 @@ def rounded(x, zero):
     return jax.lax.bitcast_convert_type(bits | zero, x.dtype)
 
 
+def pick(a: Vec, k):
+    """a[k] for a per-ray axis k in {0, 1, 2}, by selects (a gather under vmap is several times
+    slower on XLA's CPU backend; the same values either way)."""
+    return jnp.where(k == 0, a[0], jnp.where(k == 1, a[1], a[2]))
+
+
 def cull_bound(t_best, zero):
     """The largest entry distance a child may have and still be entered, given the best hit.
     Conservative by 2 gamma(3) relative (and equal to t_best for t_best = +-inf)."""
@@ -120,27 +170,37 @@ def cull_bound(t_best, zero):
     return t_best + rounded(jnp.abs(t_best) * (2 * g), zero)
 
 
-def box_entry(ray: Ray, lo, hi, t_best):
-    """Slab test of one ray against K boxes lo/hi [K, 3] (EMPTY slots: lo=+inf, hi=-inf).
+def _entry(ray: Ray, near: Vec):
+    """max over the axes of (near plane - org) / dir, a NaN (0 * inf: a zero direction
+    component with the origin on the plane) read as -inf."""
+    tn = [(near[a] - ray.org[a]) * ray.inv[a] for a in range(3)]
+    tn = [jnp.where(jnp.isnan(t), -jnp.inf, t) for t in tn]
+    return jnp.maximum(jnp.maximum(tn[0], tn[1]), tn[2])
 
-    Returns (t_entry [K], hit [K]): ``t_entry`` is the ray's entry distance clamped to tmin,
-    the key children are ordered by; ``hit`` says the box overlaps [tmin, cull_bound(t_best)].
-    Near/far planes are picked by the direction's sign, never by min/max, so an EMPTY box can
-    never produce t_near <= t_far; a zero direction component (inv = +-inf) with the origin on
-    a slab plane gives NaN, which is read as "inside that slab"."""
-    neg = jnp.signbit(ray.dir)
-    near_plane = jnp.where(neg, hi, lo)
-    far_plane = jnp.where(neg, lo, hi)
-    tn = (near_plane - ray.org) * ray.inv
-    tf = (far_plane - ray.org) * ray.inv
-    tn = jnp.where(jnp.isnan(tn), -jnp.inf, tn)
-    tf = jnp.where(jnp.isnan(tf), jnp.inf, tf)
-    t_near = jnp.max(tn, axis=-1)
-    t_far = jnp.min(tf, axis=-1)
+
+def slab(ray: Ray, lo: Vec, hi: Vec, bound):
+    """Slab test of the ray against boxes lo/hi (coordinate tuples; EMPTY slots: lo=+inf,
+    hi=-inf). Returns (t_entry, hit), elementwise: ``t_entry`` is the ray's entry distance
+    clamped to tmin, the key children are ordered by; ``hit`` says the box overlaps
+    [tmin, bound] (``bound``: :func:`cull_bound` of the best hit so far, one per ray). Near/far
+    planes are picked by the direction's sign, never by min/max, so an EMPTY box can never
+    produce t_near <= t_far; a zero direction component (inv = +-inf) with the origin on a slab
+    plane gives NaN, which is read as "inside that slab"."""
+    neg = [jnp.signbit(d) for d in ray.dir]
+    near = tuple(jnp.where(neg[a], hi[a], lo[a]) for a in range(3))
+    far = [(jnp.where(neg[a], lo[a], hi[a]) - ray.org[a]) * ray.inv[a] for a in range(3)]
+    far = [jnp.where(jnp.isnan(t), jnp.inf, t) for t in far]
+    t_near = _entry(ray, near)
+    t_far = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
     t_far = t_far + rounded(jnp.abs(t_far) * (2 * gamma(3, t_far.dtype)), ray.zero)
     t_entry = jnp.maximum(t_near, ray.tmin)
-    hit = (t_entry <= t_far) & (t_entry <= cull_bound(t_best, ray.zero)) & (t_far >= ray.tmin)
+    hit = (t_entry <= t_far) & (t_entry <= bound) & (t_far >= ray.tmin)
     return t_entry, hit
+
+
+def box_entry(ray: Ray, lo, hi, t_best):
+    """:func:`slab` for boxes given as arrays lo/hi [..., 3], against the best hit ``t_best``."""
+    return slab(ray, vec(lo), vec(hi), cull_bound(t_best, ray.zero))
 
 
 def _edge(ax, ay, bx, by, zero):
@@ -205,8 +265,9 @@ def two_product(a, b, zero):
 
 def edges_exact(x, y, zero):
     """The three watertight edge functions of sheared vertices A, B, C with exact signs, in the
-    working precision (float32 without x64): x, y [..., 3] (vertex A, B, C in the last axis) give
-    (U, V, W), each [...], U = x_C y_B - y_C x_B, V = x_A y_C - y_A x_C, W = x_B y_A - y_B x_A.
+    working precision (float32 without x64): x = (x_A, x_B, x_C), y = (y_A, y_B, y_C) (tuples of
+    arrays, or arrays [..., 3] with the vertex in the last axis) give (U, V, W),
+    U = x_C y_B - y_C x_B, V = x_A y_C - y_A x_C, W = x_B y_A - y_B x_A.
 
     Each coordinate is split once (Veltkamp) and every product is made error-free (Dekker 1971):
     ``p1 + e1 = x_i y_j``, ``p2 + e2 = y_i x_j`` exactly. If p1 != p2, p1 - p2 has the exact sign
@@ -225,11 +286,11 @@ def edges_exact(x, y, zero):
     prescaling per triangle would stretch the range to tiny scenes; measured on XLA CPU it doubled
     the fallback's cost, for scales where float32's main path itself is already breaking down.)
     """
-    f = _format(x.dtype)
-    # explicit slices: XLA's CPU backend is far slower with reductions or rolls over this axis
-    px = [_parts(x[..., k], zero) for k in range(3)]
-    py = [_parts(y[..., k], zero) for k in range(3)]
-    tiny = jnp.asarray(f.tiny, x.dtype)
+    x, y = vec(x), vec(y)
+    f = _format(x[0].dtype)
+    px = [_parts(c, zero) for c in x]
+    py = [_parts(c, zero) for c in y]
+    tiny = jnp.asarray(f.tiny, x[0].dtype)
 
     def det(i, j):
         p1, e1 = _product(px[i], py[j], zero)
@@ -248,81 +309,128 @@ def edge_exact(ax, ay, bx, by, zero):
     """``ax * by - ay * bx`` with its sign exact (or zero where that cannot be guaranteed): edge
     W of :func:`edges_exact` on the triangle (a, b, origin), negated; the same arithmetic as the
     triangle test's. Arrays of one float dtype, same shape."""
-    x = jnp.stack([ax, bx, jnp.zeros_like(ax)], axis=-1)
-    y = jnp.stack([ay, by, jnp.zeros_like(ay)], axis=-1)
-    return -edges_exact(x, y, zero)[2]
+    o = jnp.zeros_like(ax)
+    return -edges_exact((ax, bx, o), (ay, by, o), zero)[2]
 
 
-def _cross(a, b, zero):
+def _cross(a: Vec, b: Vec, zero) -> Vec:
     r = lambda x: rounded(x, zero)  # noqa: E731
-    return jnp.stack([r(a[..., 1] * b[..., 2]) - r(a[..., 2] * b[..., 1]),
-                      r(a[..., 2] * b[..., 0]) - r(a[..., 0] * b[..., 2]),
-                      r(a[..., 0] * b[..., 1]) - r(a[..., 1] * b[..., 0])], axis=-1)
+    return (r(a[1] * b[2]) - r(a[2] * b[1]),
+            r(a[2] * b[0]) - r(a[0] * b[2]),
+            r(a[0] * b[1]) - r(a[1] * b[0]))
 
 
-def _dot(a, b, zero):
-    p = rounded(a * b, zero)
-    return (p[..., 0] + p[..., 1]) + p[..., 2]
+def _dot(a: Vec, b: Vec, zero):
+    p = [rounded(a[i] * b[i], zero) for i in range(3)]
+    return (p[0] + p[1]) + p[2]
 
 
-def _axis(x, k):
-    """x[..., k] for a per-ray axis k in {0, 1, 2}, by selects: indexing with a traced k is a
-    gather under vmap, several times slower on XLA's CPU backend (the same values either way)."""
-    return jnp.where(k == 0, x[..., 0], jnp.where(k == 1, x[..., 1], x[..., 2]))
+class Sheared(NamedTuple):
+    """A triangle in the ray's sheared frame (Woop et al.): per vertex A, B, C the translated
+    coordinates ``rel`` (v - org), the sheared ``x``, ``y`` (the ray is the frame's z axis) and
+    the ``depth`` z = s_z (v - org)_kz, the t at which the ray reaches that vertex's depth."""
+
+    rel: Tuple[Vec, Vec, Vec]
+    x: Vec  # (x_A, x_B, x_C)
+    y: Vec
+    depth: Vec
+
+
+def shear(ray: Ray, tri: Tuple[Vec, Vec, Vec]) -> Sheared:
+    """Translate and shear the vertices of ``tri`` (three :data:`Vec`) into the ray's frame."""
+    z = ray.zero
+    rel = tuple(tuple(v[a] - ray.org[a] for a in range(3)) for v in tri)
+    az = [pick(r, ray.kz) for r in rel]
+    x = tuple(pick(r, ray.kx) - rounded(ray.sx * az[i], z) for i, r in enumerate(rel))
+    y = tuple(pick(r, ray.ky) - rounded(ray.sy * az[i], z) for i, r in enumerate(rel))
+    depth = tuple(rounded(ray.sz * a, z) for a in az)
+    return Sheared(rel, x, y, depth)
+
+
+def edges(s: Sheared, zero):
+    """The watertight edge functions (U, V, W) = (C x B, A x C, B x A) of the sheared vertices,
+    in the working precision: a nonzero value has the exact sign (see :func:`edges_exact`)."""
+    A, B, C = 0, 1, 2
+    return (_edge(s.x[C], s.y[C], s.x[B], s.y[B], zero),
+            _edge(s.x[A], s.y[A], s.x[C], s.y[C], zero),
+            _edge(s.x[B], s.y[B], s.x[A], s.y[A], zero))
+
+
+def any_zero(U, V, W):
+    """Where an edge function is exactly zero: only there do :func:`exact_edges` change anything."""
+    return (U == 0) | (V == 0) | (W == 0)
+
+
+def exact_edges(s: Sheared, U, V, W, zero):
+    """(U, V, W) with every exactly-zero edge function recomputed with its exact sign: in float64
+    when the vertices are float32 and x64 is enabled (the products of two float32 numbers are
+    exact in float64), otherwise in the working precision by :func:`edges_exact`. Every nonzero
+    edge function already has the exact sign of the determinant of the sheared float vertices
+    (rounding is monotone, and flushing to zero gives zero, not a wrong sign), so afterwards
+    every sign is exact: the inside test is that of the sheared float vertices in exact
+    arithmetic."""
+    dt = s.x[0].dtype
+    if dt == jnp.float32 and jax.config.jax_enable_x64:
+        x = tuple(c.astype(jnp.float64) for c in s.x)
+        y = tuple(c.astype(jnp.float64) for c in s.y)
+        U64, V64, W64 = edges(Sheared(s.rel, x, y, s.depth), zero.astype(jnp.uint64))
+        exact = (U64.astype(dt), V64.astype(dt), W64.astype(dt))
+    else:
+        exact = edges_exact(s.x, s.y, zero)
+    return tuple(jnp.where(E == 0, Ex, E) for E, Ex in zip((U, V, W), exact))
+
+
+def inside(U, V, W):
+    """The watertight inside test: no two edge functions of opposite signs (zero counts as
+    either: a ray exactly through an edge or vertex hits every triangle around it whose edge
+    functions vanish there; never a crack)."""
+    return ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
+
+
+def watertight_finish(ray: Ray, tri, s: Sheared, U, V, W):
+    """(t, u, v) of the watertight test from its edge functions (see :func:`triangles_watertight`)."""
+    z = ray.zero
+    hit = inside(U, V, W)
+    det = (U + V) + W
+    rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
+    t = hit_distance(plane_distance(ray, tri, s.rel), sheared_distance(s.depth, U, V, W, rcp, z),
+                     s.depth, z)
+    return _finish(ray, s.rel, t, hit & (det != 0)), V * rcp, W * rcp
 
 
 def triangles_watertight(ray: Ray, tri):
-    """Watertight ray-triangle test (Woop, Benthin, Wald, JCGT 2013) against tri [K, 3, 3].
+    """Watertight ray-triangle test (Woop, Benthin, Wald, JCGT 2013) against the triangles
+    ``tri`` (three :data:`Vec`, or an array [K, 3, 3]; or a list of such, tested together).
 
-    Returns (t, u, v) [K] each, t = +inf where there is no hit in [tmin, tmax] (t as
-    :func:`_finish` leaves it: clamped to the triangle's box entry, +0.0 for zero). Barycentrics
-    follow Embree: hit point = (1-u-v) v0 + u v1 + v v2. A triangle whose edge functions all
-    vanish (det = 0: degenerate or seen edge-on) is never hit; one that the inside test hits
-    always gets a finite t (:func:`hit_distance`), zero-area slivers included.
+    Returns (t, u, v) (a list of them for a list), t = +inf where there is no hit in
+    [tmin, tmax] (t as :func:`_finish` leaves it: clamped to the triangle's box entry, +0.0 for
+    zero). Barycentrics follow Embree: hit point = (1-u-v) v0 + u v1 + v v2. A triangle whose
+    edge functions all vanish (det = 0: degenerate or seen edge-on) is never hit; one that the
+    inside test hits always gets a finite t (:func:`hit_distance`), zero-area slivers included.
 
-    An edge function that is exactly zero is recomputed with its exact sign: in float64 when the
-    triangles are float32 and x64 is enabled (the products of two float32 numbers are exact in
-    float64), otherwise in the working precision by :func:`edges_exact`. Every nonzero edge
-    function already has the exact sign of the determinant of the sheared float vertices
-    (rounding is monotone, and flushing to zero gives zero, not a wrong sign), so after the
-    fallback every sign is exact: the inside test is that of the sheared float vertices in exact
-    arithmetic. Two triangles sharing an edge compute its edge function from the same two sheared
-    vertices with opposite signs (or both zero), so the sheared mesh has no cracks, and a ray
-    exactly through a shared edge or vertex hits every triangle around it whose edge functions
-    vanish there (double hits, never a miss)."""
-    dt = tri.dtype
-    rel = tri - ray.org  # [K, 3 vertices, 3 axes]
-    az_ = _axis(rel, ray.kz)
-    z = ray.zero
-    ax_ = _axis(rel, ray.kx) - rounded(ray.sx * az_, z)
-    ay_ = _axis(rel, ray.ky) - rounded(ray.sy * az_, z)
-    A, B, C = 0, 1, 2
-    U = _edge(ax_[:, C], ay_[:, C], ax_[:, B], ay_[:, B], z)
-    V = _edge(ax_[:, A], ay_[:, A], ax_[:, C], ay_[:, C], z)
-    W = _edge(ax_[:, B], ay_[:, B], ax_[:, A], ay_[:, A], z)
-    if dt == jnp.float32 and jax.config.jax_enable_x64:
-        zero = (U == 0) | (V == 0) | (W == 0)
-        a64 = ax_.astype(jnp.float64)
-        b64 = ay_.astype(jnp.float64)
-        z64 = z.astype(jnp.uint64)
-        U = jnp.where(zero, _edge(a64[:, C], b64[:, C], a64[:, B], b64[:, B], z64).astype(dt), U)
-        V = jnp.where(zero, _edge(a64[:, A], b64[:, A], a64[:, C], b64[:, C], z64).astype(dt), V)
-        W = jnp.where(zero, _edge(a64[:, B], b64[:, B], a64[:, A], b64[:, A], z64).astype(dt), W)
-    else:
-        # only the rays (lanes) with an exactly zero edge function pay for the exact fallback
-        def exact(ax_, ay_, z, U, V, W):
-            Ue, Ve, We = edges_exact(ax_, ay_, z)
-            return tuple(jnp.where(E == 0, Ex, E) for E, Ex in ((U, Ue), (V, Ve), (W, We)))
+    An edge function that is exactly zero is recomputed with its exact sign
+    (:func:`exact_edges`); only the rays (lanes) with such an edge pay for it
+    (:func:`trail.lanes.only_where`). Two triangles sharing an edge compute its edge function
+    from the same two sheared vertices with opposite signs (or both zero), so the sheared mesh
+    has no cracks, and a ray exactly through a shared edge or vertex hits every triangle around
+    it whose edge functions vanish there (double hits, never a miss)."""
+    many = isinstance(tri, list)
+    tris = [t if isinstance(t, tuple) else vertices(t) for t in (tri if many else [tri])]
+    # the edge functions, each computed once: read by the inside test, det, t, u and v (see
+    # trail.lanes.keep)
+    sh = [shear(ray, t) for t in tris]
+    E = [tuple(lanes.keep(e, ray.one) for e in edges(s, ray.zero)) for s in sh]
+    need = functools.reduce(jnp.logical_or, [jnp.any(any_zero(*e)) for e in E])
 
-        need = jnp.any((U == 0) | (V == 0) | (W == 0))
-        U, V, W = lanes.only_where(exact, lambda *a: a[3:], need, ax_, ay_, z, U, V, W,
-                                   fractions=())  # a pool-level cond: none, or every lane
-    inside = ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
-    det = U + V + W
-    rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
-    depth = rounded(ray.sz * az_, z)  # [K, 3] vertex depths z_i = (v_i - o)_kz / d_kz
-    t = hit_distance(plane_distance(ray, tri, rel), sheared_distance(depth, U, V, W, rcp, z), depth, z)
-    return _finish(ray, tri, t, inside & (det != 0)), V * rcp, W * rcp
+    def exact(tris, ray, E):
+        # from the vertices and the ray (already in memory), not from the sheared values: what
+        # crosses the cond is stored, and the shear is cheap to redo
+        return [exact_edges(shear(ray, t), *e, ray.zero) for t, e in zip(tris, E)]
+
+    E = lanes.only_where(exact, lambda tris, ray, E: E, need, tris, ray, E,
+                         bucket=None)  # a pool-level cond: none, or every lane
+    out = [watertight_finish(ray, t, s, *e) for t, s, e in zip(tris, sh, E)]
+    return out if many else out[0]
 
 
 # Past this many units of roundoff times the largest vertex depth, the plane form's t lies
@@ -334,9 +442,9 @@ _DEPTH_SLACK = 64
 def sheared_distance(depth, U, V, W, rcp, zero):
     """Woop et al.'s t from the sheared vertex depths: (U z_A + V z_B + W z_C) / det, computed as
     the combination w_A z_A + w_B z_B + w_C z_C with weights w = U / det, V / det, W / det (the
-    same ``rcp`` = 1 / det as the barycentrics; U, V, W, rcp [K]); ``depth`` [K, 3] holds
-    z_i = fl(s_z (v_i - o)_kz), s_z = 1 / d_kz (kz the ray's dominant axis): the t at which the ray
-    reaches vertex i's depth. ``zero``: :attr:`Ray.zero`.
+    same ``rcp`` = 1 / det as the barycentrics); ``depth`` = (z_A, z_B, z_C) (or an array with
+    the vertex in its last axis) holds z_i = fl(s_z (v_i - o)_kz), s_z = 1 / d_kz (kz the ray's
+    dominant axis): the t at which the ray reaches vertex i's depth. ``zero``: :attr:`Ray.zero`.
 
     Why it is finite and safe wherever the inside test says hit. There U, V, W have one sign and
     det = U + V + W != 0, so in exact arithmetic the weights lie in [0, 1] and sum to 1: t is a
@@ -348,12 +456,13 @@ def sheared_distance(depth, U, V, W, rcp, zero):
     its error is a few eps times max |z_i|, whatever the triangle's shape: a triangle of zero
     area in 3D (a T-junction sliver, whose plane form is 0 / 0) gets the depth of a point of its
     segment. Products go through :func:`rounded`, so every program computes the same bits."""
+    depth = vec(depth)
     w = [rounded(E * rcp, zero) for E in (U, V, W)]
-    p = [rounded(w[i] * depth[:, i], zero) for i in range(3)]
+    p = [rounded(w[i] * depth[i], zero) for i in range(3)]
     return (p[0] + p[1]) + p[2]
 
 
-def hit_distance(t_plane, t_sheared, depth, zero):
+def hit_distance(t_plane, t_sheared, depth: Vec, zero):
     """The watertight test's t: the plane form (:func:`plane_distance`, a few ulps of t) unless
     it is degenerate, i.e. not finite (dot(Ng, d) = 0: a sliver whose 3D edges are parallel) or
     outside the vertex depths [min z_i, max z_i] by more than ``_DEPTH_SLACK`` eps max |z_i|
@@ -361,9 +470,9 @@ def hit_distance(t_plane, t_sheared, depth, zero):
     a few eps max |z_i|); then Woop's sheared t (:func:`sheared_distance`), which is finite and
     within the depths wherever the inside test says hit. Both are then clamped to the triangle's
     box entry by :func:`_finish` (:func:`clamp_to_entry`), which keeps the cull test
-    conservative for any finite t. All [K]; ``depth`` [K, 3] as :func:`sheared_distance`'s."""
-    lo = jnp.minimum(jnp.minimum(depth[:, 0], depth[:, 1]), depth[:, 2])
-    hi = jnp.maximum(jnp.maximum(depth[:, 0], depth[:, 1]), depth[:, 2])
+    conservative for any finite t. ``depth``: (z_A, z_B, z_C) as :func:`sheared_distance`'s."""
+    lo = jnp.minimum(jnp.minimum(depth[0], depth[1]), depth[2])
+    hi = jnp.maximum(jnp.maximum(depth[0], depth[1]), depth[2])
     eps = float(np.finfo(t_plane.dtype).eps)
     slack = rounded(jnp.maximum(jnp.abs(lo), jnp.abs(hi)) * (_DEPTH_SLACK * eps), zero)
     ok = jnp.isfinite(t_plane) & (t_plane >= lo - slack) & (t_plane <= hi + slack)
@@ -373,6 +482,7 @@ def hit_distance(t_plane, t_sheared, depth, zero):
 def plane_distance(ray: Ray, tri, rel):
     """t of the ray's crossing with each triangle's plane: dot(Ng, v0 - o) / dot(Ng, d), with
     Ng = (v1 - v0) x (v2 - v0) from the triangle's own edges (as Embree's robust mode does).
+    ``tri``: three :data:`Vec`; ``rel``: the vertices minus the origin (:attr:`Sheared.rel`).
 
     Woop et al.'s T / det computes t from the sheared vertices relative to the origin: its error
     grows with the triangle's size over the hit distance (measured: up to ~1000 float32 ulps,
@@ -381,39 +491,45 @@ def plane_distance(ray: Ray, tri, rel):
     unchanged (t only decides *where*, never *whether*). A ray parallel to the plane in this
     arithmetic (dot(Ng, d) = 0, e.g. every ray against a triangle whose 3D edges are exactly
     parallel) gets t = +inf here; :func:`hit_distance` then takes Woop's sheared t instead, so
-    that a hit of the inside test is never lost (issue 14)."""
+    that a hit of the inside test is never lost."""
     z = ray.zero
-    e1 = tri[:, 1] - tri[:, 0]
-    e2 = tri[:, 2] - tri[:, 0]
+    v0, v1, v2 = tri
+    e1 = tuple(v1[a] - v0[a] for a in range(3))
+    e2 = tuple(v2[a] - v0[a] for a in range(3))
     ng = _cross(e1, e2, z)
-    num = _dot(ng, rel[:, 0], z)
-    den = _dot(ng, jnp.broadcast_to(ray.dir, ng.shape), z)
+    num = _dot(ng, rel[0], z)
+    den = _dot(ng, ray.dir, z)
     ok = den != 0
     return jnp.where(ok, num / jnp.where(ok, den, jnp.ones_like(den)), jnp.inf)
 
 
-
 def triangles_moller_trumbore(ray: Ray, tri):
     """Moller-Trumbore (1997): fast, not watertight (rays through shared edges can slip).
-    Returns (t, u, v) [K] as :func:`triangles_watertight` does."""
-    v0, v1, v2 = tri[:, 0], tri[:, 1], tri[:, 2]
+    Returns (t, u, v) as :func:`triangles_watertight` does."""
+    if isinstance(tri, list):
+        return [triangles_moller_trumbore(ray, t) for t in tri]
+    if not isinstance(tri, tuple):
+        tri = vertices(tri)
+    v0, v1, v2 = tri
     z = ray.zero
-    e1 = v1 - v0
-    e2 = v2 - v0
+    e1 = tuple(v1[a] - v0[a] for a in range(3))
+    e2 = tuple(v2[a] - v0[a] for a in range(3))
     p = _cross(ray.dir, e2, z)
     det = _dot(e1, p, z)
     rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
-    s = ray.org - v0
+    s = tuple(ray.org[a] - v0[a] for a in range(3))
     u = _dot(s, p, z) * rcp
     q = _cross(s, e1, z)
     v = _dot(ray.dir, q, z) * rcp
     t = _dot(e2, q, z) * rcp
-    return _finish(ray, tri, t, (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1)), u, v
+    rel = tuple(tuple(vv[a] - ray.org[a] for a in range(3)) for vv in tri)
+    return _finish(ray, rel, t, (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1)), u, v
 
 
-def clamp_to_entry(ray: Ray, tri, t):
-    """Hit distances t [K] raised to at least the entry distance of each triangle's bounding box,
-    computed exactly as :func:`box_entry` computes it (a non-finite t is returned as it is).
+def clamp_to_entry(ray: Ray, rel, t):
+    """Hit distances t raised to at least the entry distance of each triangle's bounding box,
+    computed exactly as :func:`slab` computes it (a non-finite t is returned as it is). ``rel``:
+    the three vertices minus the ray's origin (:attr:`Sheared.rel`).
 
     Why: the traversals cull a child whose entry distance exceeds ``cull_bound(best t)``. In exact
     arithmetic a hit inside a box is never before the box's entry, but the computed t of a
@@ -423,33 +539,35 @@ def clamp_to_entry(ray: Ray, tri, t):
     entry of B is <= the clamped t: B's lower corner is <= the triangle's in every coordinate, so
     fl(lo_B - org) <= fl(min_i v_i - org) = min_i fl(v_i - org) (rounding is monotone), and the
     product with 1/d and the maximum over the axes keep the order (for +-inf reciprocals too,
-    reading NaN as -inf as :func:`box_entry` does). Hence a child holding the best hit is never
+    reading NaN as -inf as :func:`slab` does). Hence a child holding the best hit is never
     culled by it, on any re-descent. The clamp also moves t toward the exact distance (the exact
     hit is never before the exact entry), by at most the triangle test's own error."""
-    rel = tri - ray.org  # [K, 3 vertices, 3 axes], the same roundings as the box test's
-    a, b, c = rel[:, 0], rel[:, 1], rel[:, 2]  # explicit slices: reductions over an axis of 3
-    lo = jnp.minimum(jnp.minimum(a, b), c)     # are slow on XLA's CPU backend
-    hi = jnp.maximum(jnp.maximum(a, b), c)
-    tn = jnp.where(jnp.signbit(ray.dir), hi, lo) * ray.inv
-    tn = jnp.where(jnp.isnan(tn), -jnp.inf, tn)
-    entry = jnp.maximum(jnp.maximum(tn[:, 0], tn[:, 1]), tn[:, 2])
+    a, b, c = rel
+    near = []
+    for k in range(3):
+        lo = jnp.minimum(jnp.minimum(a[k], b[k]), c[k])
+        hi = jnp.maximum(jnp.maximum(a[k], b[k]), c[k])
+        near.append(jnp.where(jnp.signbit(ray.dir[k]), hi, lo))
+    tn = [jnp.where(jnp.isnan(n * ray.inv[k]), -jnp.inf, n * ray.inv[k]) for k, n in enumerate(near)]
+    entry = jnp.maximum(jnp.maximum(tn[0], tn[1]), tn[2])
     return jnp.where(jnp.isfinite(t), jnp.maximum(t, entry), t)
 
 
-def _finish(ray: Ray, tri, t, hit):
-    """What both triangle tests do last: t of the hits (``hit`` [K]) clamped to the triangles' box
+def _finish(ray: Ray, rel, t, hit):
+    """What both triangle tests do last: t of the hits (``hit``) clamped to the triangles' box
     entries (:func:`clamp_to_entry`), the interval [tmin, tmax] applied to the clamped t (a NaN t
     never passes), -0.0 read as +0.0; +inf for everything else."""
-    t = clamp_to_entry(ray, tri, t)
+    t = clamp_to_entry(ray, rel, t)
     ok = hit & (t >= ray.tmin) & (t <= ray.tmax)
     t = jnp.where(t == 0, jnp.zeros_like(t), t)
     return jnp.where(ok, t, jnp.inf)
 
 
 def triangles(ray: Ray, tri, intersector: str):
-    """The triangle test every traversal and the brute force use: (t, u, v) [K] each for tri
-    [K, 3, 3], t = +inf where there is no hit in [tmin, tmax] (``intersector``: "watertight" or
-    "moller-trumbore"; both end in :func:`_finish`)."""
+    """The triangle test every traversal and the brute force use: (t, u, v) for the triangles
+    ``tri`` (an array [K, 3, 3] or three :data:`Vec`), t = +inf where there is no hit in
+    [tmin, tmax] (``intersector``: "watertight" or "moller-trumbore"; both end in
+    :func:`_finish`)."""
     if intersector == WATERTIGHT:
         return triangles_watertight(ray, tri)
     if intersector == MOLLER_TRUMBORE:
@@ -470,19 +588,23 @@ class Best(NamedTuple):
 INT_MAX = np.iinfo(np.int32).max
 
 
-def no_hit(dtype) -> Best:
-    return Best(jnp.asarray(jnp.inf, dtype), jnp.asarray(INT_MAX, jnp.int32),
-                jnp.asarray(0, dtype), jnp.asarray(0, dtype))
+def no_hit(dtype, shape=()) -> Best:
+    return Best(jnp.full(shape, jnp.inf, dtype), jnp.full(shape, INT_MAX, jnp.int32),
+                jnp.zeros(shape, dtype), jnp.zeros(shape, dtype))
 
 
 def closest_of(t, prim, u, v, valid) -> Best:
-    """Lexicographic minimum of (t, prim) over candidates [K] where valid."""
+    """Lexicographic minimum of (t, prim) over candidates [K] (the last axis) where valid; its u
+    and v are the picked candidate's own bits (a max over a single finite value: the same bits
+    as :func:`merge` folding the candidates one by one gives, -0.0 included). No valid hit gives
+    :func:`no_hit`."""
     t = jnp.where(valid, t, jnp.inf)
-    tm = jnp.min(t)
-    pm = jnp.min(jnp.where(valid & (t == tm) & (tm < jnp.inf), prim, INT_MAX))
-    pick = valid & (prim == pm) & (t == tm)
-    um = jnp.sum(jnp.where(pick, u, 0))
-    vm = jnp.sum(jnp.where(pick, v, 0))
+    tm = jnp.min(t, axis=-1)
+    pm = jnp.min(jnp.where(valid & (t == tm[..., None]) & (tm[..., None] < jnp.inf), prim, INT_MAX), axis=-1)
+    pick = valid & (prim == pm[..., None]) & (t == tm[..., None])
+    found = jnp.any(pick, axis=-1)
+    um = jnp.where(found, jnp.max(jnp.where(pick, u, -jnp.inf), axis=-1), 0).astype(u.dtype)
+    vm = jnp.where(found, jnp.max(jnp.where(pick, v, -jnp.inf), axis=-1), 0).astype(v.dtype)
     return Best(tm, pm, um, vm)
 
 

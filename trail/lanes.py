@@ -19,7 +19,7 @@ every iteration, and R(k)'s state is a few words where F's is a full stack.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -36,29 +36,53 @@ class Kernel(NamedTuple):
 
 
 MIN_PACK = 256
-"""Under vmap over fewer lanes than this, :func:`only_where` is a plain select: each bucket size
-is one more compiled copy of ``fn``, worth it only where a pool is large enough for the saving
-(persistent lanes run 1024 on a CPU)."""
+"""Under vmap over fewer lanes than this, :func:`only_where` with a ``bucket`` is a plain
+select: packing pays only where a pool is large enough (persistent lanes run 1024 on a CPU)."""
 
 
-def _tiers(n: int, fractions) -> tuple:
-    """Bucket sizes for :func:`only_where`'s packed batches of ``n`` lanes."""
-    return tuple(sorted({max(1, int(n * f)) for f in fractions} | {n}))
+def keep(x, one, *, small: bool = False):
+    """x, computed once and stored, for the traversal's later steps to read (the same bits).
+
+    XLA's CPU backend makes each array a traversal step produces its own loop, and copies into
+    every such loop the elementwise computation it needs (it has no multi-output fusion): a
+    node's slab tests, read by the child order, the entered child and every pushed entry, were
+    computed again in each of them. A floating-point division is the one elementwise operation
+    it never copies, so dividing by ``one`` (:attr:`trail.intersect.Ray.one`, 1.0 at run time: x / 1 = x,
+    exactly) makes x a loop of its own whose result the others read. Booleans, and integers
+    known to be ``small`` (|x| < 2^24, as slot ranks and levels), go through the ray's float
+    dtype and back; other 32-bit integers as their two 16-bit halves. Exact in every case."""
+    if x.dtype == jnp.bool_:
+        return keep(x.astype(jnp.int32), one, small=True) > 0
+    if jnp.issubdtype(x.dtype, jnp.integer):
+        if small:
+            return (x.astype(one.dtype) / one).astype(x.dtype)
+        u = jax.lax.bitcast_convert_type(x, jnp.uint32) if x.dtype == jnp.int32 else x.astype(jnp.uint32)
+        hi = keep((u >> 16).astype(jnp.int32), one, small=True).astype(jnp.uint32)
+        lo = keep((u & 0xFFFF).astype(jnp.int32), one, small=True).astype(jnp.uint32)
+        u = (hi << 16) | lo
+        return jax.lax.bitcast_convert_type(u, jnp.int32) if x.dtype == jnp.int32 else u.astype(x.dtype)
+    return x / one.astype(x.dtype)
 
 
-def only_where(fn: Callable, skip: Callable, need, *args, fractions=(1 / 8, 1 / 4, 1 / 2)):
+def only_where(fn: Callable, skip: Callable, need, *args, bucket: Optional[float] = 1 / 8):
     """``fn(*args)`` where ``need`` holds, ``skip(*args)`` elsewhere, paying for ``fn`` only on
     the lanes that need it.
 
     Written for one lane (``need`` a bool[], ``args`` one lane's pytrees); ``fn`` and ``skip``
     must return pytrees of the same structure, shapes and dtypes. For one lane it is a
     ``lax.cond``. Under ``vmap`` (persistent lanes, lockstep calls), where a ``cond`` would
-    become a select that computes ``fn`` for every lane, the lanes that need ``fn`` are packed
-    into the smallest bucket that holds them (``fractions`` of the lanes, or all of them) (none need it: ``fn`` is not run
-    at all), ``fn`` runs on that bucket, and each lane reads its answer back: a pool-level
-    ``lax.switch`` over bucket sizes. Every lane's answer is exactly ``fn``'s or ``skip``'s
-    for that lane, so the results are the same bits as the select; only the work differs.
-    Under vmap over fewer than :data:`MIN_PACK` lanes it is the plain select."""
+    become a select that computes ``fn`` for every lane:
+
+    - ``bucket`` a fraction: the lanes that need ``fn`` are packed, in lane order, into batches
+      of ``bucket`` times the lanes, and ``fn`` runs once per batch (a loop of
+      ceil(needing lanes / batch) passes; none when no lane needs it); each answer is written
+      back to its lane. One compiled copy of ``fn``, at the batch's size. Under vmap over fewer
+      than :data:`MIN_PACK` lanes it is the plain select.
+    - ``bucket=None``: none or all, a pool-level cond: ``fn`` runs on every lane if any lane
+      needs it, else not at all (for rare work, such as the exact edge functions).
+
+    Every lane's answer is exactly ``fn``'s or ``skip``'s for that lane, so the results are the
+    same bits as the select; only the work differs."""
 
     @jax.custom_batching.custom_vmap
     def run(need, args):
@@ -70,38 +94,42 @@ def only_where(fn: Callable, skip: Callable, need, *args, fractions=(1 / 8, 1 / 
         axes = jax.tree_util.tree_map(lambda b: 0 if b else None, args_b)
         vfn = jax.vmap(lambda a: fn(*a), in_axes=(axes,))
         vskip = jax.vmap(lambda a: skip(*a), in_axes=(axes,))
+        batched = lambda out: jax.tree_util.tree_map(lambda _: True, out)  # noqa: E731
         if not need_b:  # one decision for every lane
             out = jax.lax.cond(need, vfn, vskip, args)
-            return out, jax.tree_util.tree_map(lambda _: True, out)
+            return out, batched(out)
         n = axis_size
         base = vskip(args)
-        if n < MIN_PACK:  # a small call: the select (packing would cost compiles, not save work)
+
+        def selected(args):
             res = vfn(args)
-            out = jax.tree_util.tree_map(
+            return jax.tree_util.tree_map(
                 lambda r, b0: jnp.where(need.reshape((n,) + (1,) * (r.ndim - 1)), r, b0), res, base)
-            return out, jax.tree_util.tree_map(lambda _: True, out)
+
+        if bucket is None:
+            out = jax.lax.cond(jnp.any(need), selected, lambda args: base, args)
+            return out, batched(out)
+        m = max(1, int(n * bucket))
+        if n < MIN_PACK or m >= n:  # a small call: the select (packing would not save work)
+            out = selected(args)
+            return out, batched(out)
         count = jnp.sum(need, dtype=jnp.int32)
-        pos = jnp.cumsum(need, dtype=jnp.int32) - 1  # a needing lane's place in the bucket
-        tiers = _tiers(n, fractions)
+        pos = jnp.cumsum(need, dtype=jnp.int32) - 1  # a needing lane's place among them
 
-        def packed(m):
-            def branch(args):
-                # lane ids of the needing lanes, in order, padded with lane 0 (answers dropped)
-                lane = jnp.zeros((m,), jnp.int32).at[jnp.where(need, pos, m)].set(
-                    jnp.arange(n, dtype=jnp.int32), mode="drop")
-                sub = jax.tree_util.tree_map(lambda x, b: x[lane] if b else x, args, args_b)
-                res = vfn(sub) if m < n else vfn(args)
-                back = (lambda r: r[jnp.clip(pos, 0, m - 1)]) if m < n else (lambda r: r)
-                return jax.tree_util.tree_map(
-                    lambda r, b0: jnp.where(need.reshape((n,) + (1,) * (r.ndim - 1)), back(r), b0),
-                    res, base)
-            return branch
+        def one_batch(j, out):
+            # lane ids of the needing lanes of batch j, in order, padded with n (out of range)
+            at = jnp.where(need & (pos >= j * m) & (pos < (j + 1) * m), pos - j * m, m)
+            lane = jnp.full((m,), n, jnp.int32).at[at].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+            sub = jax.tree_util.tree_map(lambda x, b: x[jnp.minimum(lane, n - 1)] if b else x,
+                                         args, args_b)
+            res = vfn(sub)
+            # each answer written to its lane (padding slots dropped), so fn's answers are
+            # computed once each, at the batch's size (a gather by lane would be fused with fn
+            # and evaluate it once per lane)
+            return jax.tree_util.tree_map(lambda o, r: o.at[lane].set(r, mode="drop"), out, res)
 
-        branches = [lambda args: base] + [packed(m) for m in tiers]
-        sizes = jnp.asarray(tiers, jnp.int32)
-        which = jnp.where(count == 0, 0, 1 + jnp.sum(count > sizes, dtype=jnp.int32))
-        out = jax.lax.switch(which, branches, args)
-        return out, jax.tree_util.tree_map(lambda _: True, out)
+        out = jax.lax.fori_loop(0, (count + m - 1) // m, one_batch, base)
+        return out, batched(out)
 
     return run(need, args)
 
@@ -121,20 +149,24 @@ def run_pool(kernel: Kernel, make_ray: Callable, rays, lanes: int):
     maps one ray's leaves to the kernel's ray) with ``lanes`` rays in flight. Returns the
     results of ``kernel.finish`` stacked over the R rays, in input order.
 
-    Each iteration: step every busy lane; write the results of the lanes that just finished;
-    give every free lane the next waiting ray (its initial state: a ray that is done at once,
-    e.g. an invalid one, is written at the next iteration). Ends when no lane is busy and no
-    ray waits."""
+    The rays are made once, before the loop (``make_ray`` over all R: the ray's fields are
+    kept, about 80 bytes per float32 ray, so a refill is a gather). Each iteration: step every
+    busy lane; write the results of the lanes that just finished; give every free lane the next
+    waiting ray (its initial state: a ray that is done at once, e.g. an invalid one, is written
+    at the next iteration). Ends when no lane is busy and no ray waits."""
     n = jax.tree_util.tree_leaves(rays)[0].shape[0]
     lanes = max(1, min(int(lanes), n))
     vstep = jax.vmap(kernel.step)
     vinit = jax.vmap(kernel.init)
     vrun = jax.vmap(kernel.running)
     vfinish = jax.vmap(kernel.finish)
-    vray = jax.vmap(make_ray)
+    made = jax.vmap(make_ray)(*rays)
+    # a run-time 1.0 for keep (the rays' own)
+    one = jnp.max(made.one) if hasattr(made, "one") else None
+    kept = (lambda x: keep(x, one)) if one is not None else (lambda x: x)
 
     def gather(idx):
-        return vray(*jax.tree_util.tree_map(lambda x: x[jnp.clip(idx, 0, n - 1)], rays))
+        return jax.tree_util.tree_map(lambda x: x[jnp.clip(idx, 0, n - 1)], made)
 
     idx0 = jnp.arange(lanes, dtype=jnp.int32)
     ray0 = gather(idx0)
@@ -148,9 +180,9 @@ def run_pool(kernel: Kernel, make_ray: Callable, rays, lanes: int):
 
     def body(c):
         idx, ray, s, nxt, out = c
-        busy = vrun(s) & (idx < n)
+        busy = kept(vrun(s) & (idx < n))  # read by every state field's select
         s = _where(busy, vstep(ray, s), s)
-        done = ~vrun(s) & (idx < n)
+        done = kept(~vrun(s) & (idx < n))
         # the finished lanes write their results; the others write out of bounds (dropped)
         at = jnp.where(done, idx, n)
         res = vfinish(s)

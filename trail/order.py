@@ -2,6 +2,7 @@
 
 Children are ordered by (entry distance, slot index). The slot tie-break makes the order a pure
 function of the node and the ray, so every re-descent after a restart sees the same order.
+The slots are lists (one value per slot: a scalar for one ray, an array [lanes] under vmap).
 """
 
 from __future__ import annotations
@@ -10,19 +11,36 @@ import jax.numpy as jnp
 
 
 def ranks(t_entry, hit):
-    """rank[i] = position of slot i among the hit slots, nearest first ([N] int32), and the
-    number of hit slots m. Ranks of slots that are not hit are meaningless."""
-    n = t_entry.shape[0]
-    idx = jnp.arange(n)
-    tj, ti = t_entry[None, :], t_entry[:, None]
-    before = (tj < ti) | ((tj == ti) & (idx[None, :] < idx[:, None]))  # [i, j]: j comes before i
-    rank = jnp.sum(before & hit[None, :], axis=1).astype(jnp.int32)
-    return rank, jnp.sum(hit).astype(jnp.int32)
+    """rank[i] = position of slot i among the hit slots, nearest first, and the number of hit
+    slots m, for lists of values per slot (a list of int32 back) or arrays [N] (an array [N]
+    back). Ranks of slots that are not hit are meaningless."""
+    if not isinstance(t_entry, list):
+        n = t_entry.shape[0]
+        idx = jnp.arange(n)
+        tj, ti = t_entry[None, :], t_entry[:, None]
+        before = (tj < ti) | ((tj == ti) & (idx[None, :] < idx[:, None]))  # [i, j]: j before i
+        return jnp.sum(before & hit[None, :], axis=1).astype(jnp.int32), jnp.sum(hit).astype(jnp.int32)
+    n = len(t_entry)
+    rank = []
+    for i in range(n):
+        r = jnp.zeros(jnp.shape(t_entry[i]), jnp.int32)
+        for j in range(n):
+            if j != i:  # slot j comes before slot i: nearer, or as near and a lower slot
+                before = (t_entry[j] <= t_entry[i]) if j < i else (t_entry[j] < t_entry[i])
+                r = r + (before & hit[j]).astype(jnp.int32)
+        rank.append(r)
+    m = sum(h.astype(jnp.int32) for h in hit)
+    return rank, jnp.asarray(m, jnp.int32)
 
 
-def slots_at(rank, hit, r):
-    """The slot holding rank r (r: [...] int32), as an int32 array of r's shape; a rank that no
-    hit slot holds gives 0 (callers mask it)."""
-    n = rank.shape[0]
-    match = hit & (rank == jnp.asarray(r)[..., None])
-    return jnp.sum(jnp.where(match, jnp.arange(n, dtype=jnp.int32), 0), axis=-1)
+def at_rank(rank, hit, r, values):
+    """The value of the slot holding rank r (r: any int32 shape); slot 0's where no hit slot
+    holds it (callers mask it). Lists per slot, or arrays [N]."""
+    if not isinstance(values, list):
+        n = values.shape[0]
+        match = hit & (rank == jnp.asarray(r)[..., None])
+        return values[jnp.sum(jnp.where(match, jnp.arange(n, dtype=jnp.int32), 0), axis=-1)]
+    out = values[0]
+    for s in range(1, len(values)):
+        out = jnp.where(hit[s] & (rank[s] == r), values[s], out)
+    return out

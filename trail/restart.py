@@ -45,7 +45,7 @@ def iteration_cap(bvh: BVH) -> int:
 def trace(bvh: BVH, ray: intersect.Ray, **config) -> Trace:
     """Trace one ray to the end (a ``while_loop`` over :func:`kernel`'s step); ``config`` as
     for :func:`kernel`."""
-    return lanes.run_one(kernel(bvh, dtype=ray.org.dtype, **config), ray)
+    return lanes.run_one(kernel(bvh, dtype=ray.dtype, **config), ray)
 
 
 def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, record: int,
@@ -64,10 +64,15 @@ def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, 
     is_parent = visit.choice(cull, "parent", CULLS)
     is_dist = visit.choice(cull, "distance", CULLS)
     with_dist = is_dist is not False
+    # a static configuration reads the BVH per slot, lanes minor (the persistent lanes'
+    # layout); a traced one (the harness) in the compact rows, which compile to fewer operations
+    static = isinstance(k, int) and (width is None or isinstance(width, int)) \
+        and isinstance(cull, str) and isinstance(query, str)
     st0 = short_stack.empty(capacity, k, with_last=is_parent is not True, with_dist=with_dist, dtype=dt)
     q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
     zero = jnp.asarray(0, jnp.int32)
     cap = iteration_cap(bvh)
+    tab = visit.tables(bvh, slots=static)
 
     def init(ray):
         valid = ray.tmax >= ray.tmin
@@ -82,38 +87,43 @@ def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, 
         lim = visit.limit(ray, q, query)
         is_node = (mode == VISIT) & (cur >= 0)
         is_leaf = (mode == VISIT) & (cur < 0)
-        v = visit.visit_node(bvh, ray, jnp.maximum(cur, 0), lim)
-        q, prims = visit.visit_leaf(bvh, ray, cur, q, lim, is_leaf, intersector, query)
+        v = visit.visit_node(tab, ray, jnp.maximum(cur, 0), lim)
+        q, prims = visit.visit_leaf(tab, bvh.max_leaf, ray, cur, q, lim, is_leaf, intersector, query)
         rec = visit.record_leaf(rec, is_leaf, cur)
 
         # descend
         c = rt.get(trail, lay, level)
         keep_far = (c == sentinel) & ~rt.deeper_zero(trail, lay, level)
-        first = jnp.where(keep_far, v.m - 1, c)
+        # stored once, read by the entered child, the trail and every stack slot (intersect.keep)
+        first = lanes.keep(jnp.where(keep_far, v.m - 1, c), ray.one, small=True)
         left = v.m - first
         descend = is_node & (left >= 1)
         enter_ref, _ = visit.child_at(v, first)
-        trail_down = jnp.where(left == 1, rt.set(trail, lay, level, sentinel), trail)
+        trail_down = select(left == 1, rt.set(trail, lay, level, sentinel), trail)
         if capacity > 0:
             # cull="parent": push the node itself once; otherwise the other children, far to near
             n_push = jnp.where(is_parent, jnp.where(descend & (left >= 2), 1, 0),
                                jnp.where(descend, left - 1, 0))
+            n_push = lanes.keep(n_push, ray.one, small=True)
 
             def entry(e):
                 ref, dist = visit.child_at(v, v.m - 1 - e)
                 return (jnp.where(is_parent, cur, ref), (e == 0) & ~jnp.asarray(is_parent),
                         dist if with_dist else None)
 
-            pushed = short_stack.push_many(st, n_push, entry, k)
+            pushed = short_stack.push_many(st, n_push, entry, k, most=bvh.width - 1)
         else:
             pushed = st
         stats = visit.count_visit(stats, is_node, is_leaf, prims, pushed.size)
 
         # pop
         trail_up, p, found = rt.pop(trail, lay, level - 1)
+        p = lanes.keep(p, ray.one, small=True)
+        found = p >= 0
+        trail_up = tuple(lanes.keep(w, ray.one) for w in trail_up)
         has = (st.size > 0) & found
         top_ref, top_last, top_dist = short_stack.peek(st)
-        trail_up = jnp.where(has & top_last, rt.set(trail_up, lay, p, sentinel), trail_up)
+        trail_up = select(has & top_last, rt.set(trail_up, lay, p, sentinel), trail_up)
         if with_dist and capacity > 0:
             skip = is_dist & has & (top_dist > intersect.cull_bound(visit.limit(ray, q, query), ray.zero))
         else:
@@ -130,7 +140,7 @@ def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, 
         new = (new_mode,
                jnp.where(descend, enter_ref, pop_cur),
                jnp.where(descend, level + 1, pop_level),
-               jnp.where(descend, trail_down, trail_up),
+               select(descend, trail_down, trail_up),
                select(descend, pushed, popped))
         stats = stats._replace(restarts=stats.restarts + (~descend & restart).astype(jnp.int32))
         return (*new, q, stats, rec)

@@ -5,12 +5,20 @@ which children they enter, push, pop or skip.
 
 References. What a traversal visits next is an int32 ``ref``: ``ref >= 0`` is interior node
 ``ref``; ``ref < 0`` is a leaf, ``~ref = first * 16 + (count - 1)``. The root is ref 0.
+
+Layout. A traversal reads the BVH through :func:`tables`: every node field split per slot (and
+per axis), every triangle coordinate split per vertex and axis, each a flat array over the node
+(or triangle) rows. A visit gathers one value per slot from each: a scalar per slot for one ray,
+an array [lanes] per slot under ``vmap``, where the lanes are then the arrays' only (and minor)
+dimension, the one XLA's CPU loops vectorise, and the node's slots and the leaf's triangles are
+Python loops (N and max_leaf are static).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Tuple
 
+import jax
 import jax.numpy as jnp
 
 from . import intersect, lanes, order
@@ -25,37 +33,174 @@ def leaf_ref(first, count):
     return ~(first * MAX_LEAF + (count - 1))
 
 
+_LEAF_BITS = MAX_LEAF.bit_length() - 1  # MAX_LEAF = 16: the count's 4 bits
+
+
 def decode_leaf(ref):
-    x = ~ref
-    return x // MAX_LEAF, x % MAX_LEAF + 1
+    x = ~ref  # floor division and modulo by 16, as shifts and masks
+    return x >> _LEAF_BITS, (x & (MAX_LEAF - 1)) + 1
 
 
 def child_refs(kind_row, index_row, count_row):
+    """The child references of node rows (EMPTY: 0, which is never a child: node rows are > their
+    parent's, leaves are < 0)."""
     return jnp.where(kind_row == NODE, index_row,
                      jnp.where(kind_row == LEAF, leaf_ref(index_row, count_row), 0)).astype(jnp.int32)
 
 
+def _columns(a) -> tuple:
+    """An array [M, N, ...] as a tuple over its second axis (and the axes after it) of [M] arrays."""
+    if a.ndim == 2:
+        return tuple(a[:, s] for s in range(a.shape[1]))
+    return tuple(_columns(a[:, s]) for s in range(a.shape[1]))
+
+
+class Nodes(NamedTuple):
+    """A BVH's nodes as the traversals gather them: per slot s, ``lo[s]`` and ``hi[s]`` (a
+    :data:`trail.intersect.Vec` of [M] arrays) and ``ref[s]`` [M] (:func:`child_refs`)."""
+
+    lo: tuple
+    hi: tuple
+    ref: tuple
+
+    def slots(self, node):
+        """(lo, hi, ref) of node row ``node``: lists over the slots."""
+        return ([tuple(c[node] for c in b) for b in self.lo],
+                [tuple(c[node] for c in b) for b in self.hi], [r[node] for r in self.ref])
+
+
+class CompressedNodes(NamedTuple):
+    """The same for :class:`trail.compressed.CompressedBVH`: each slot's quantized planes are
+    gathered and decoded (:meth:`CompressedBVH.boxes`'s arithmetic, one decode per plane)."""
+
+    origin: tuple  # Vec of [M]
+    exp: tuple  # 3 x [M] int8
+    qlo: tuple  # per slot, 3 x [M] uint8
+    qhi: tuple
+    ref: tuple
+
+    def slots(self, node):
+        from .compressed import _pow2
+        dt = self.origin[0].dtype
+        p = [c[node] for c in self.origin]
+        scale = [_pow2(e[node].astype(jnp.int32), dt) for e in self.exp]
+        ref = [r[node] for r in self.ref]
+        lo, hi = [], []
+        for s in range(len(ref)):
+            empty = ref[s] == 0
+            lo.append(tuple(jnp.where(empty, jnp.inf, p[a] + self.qlo[s][a][node].astype(dt) * scale[a])
+                            for a in range(3)))
+            hi.append(tuple(jnp.where(empty, -jnp.inf, p[a] + self.qhi[s][a][node].astype(dt) * scale[a])
+                            for a in range(3)))
+        return lo, hi, ref
+
+
+class Triangles(NamedTuple):
+    """Triangle rows as the leaf test gathers them: ``coords[3 v + a]`` [P + L] (vertex v,
+    axis a) and ``prim`` [P + L], with L = max_leaf padding rows at the end (prim -1), so that
+    rows first ... first+L-1 of any leaf exist and need no mask to be read."""
+
+    coords: tuple
+    prim: jax.Array
+
+    def block(self, first, size: int):
+        """(triangles, prims) of rows first ... first+size-1: lists over the rows of three
+        :data:`trail.intersect.Vec` and of prim ids."""
+        rows = [first + j for j in range(size)]
+        tris = [tuple(tuple(self.coords[3 * v + a][r] for a in range(3)) for v in range(3)) for r in rows]
+        return tris, [self.prim[r] for r in rows]
+
+
+class NodeRows(NamedTuple):
+    """The compact layout of the nodes (:func:`tables` with ``slots=False``): a node's slots
+    are read as arrays [N], one row each (fewer operations in a compiled program whose width
+    or stack size is traced; the lanes are then the major dimension)."""
+
+    bvh: object  # trail.BVH or trail.CompressedBVH: its own boxes(node)
+    ref: jax.Array  # [M, N]
+
+    def slots(self, node):
+        lo, hi = self.bvh.boxes(node)
+        return intersect.vec(lo), intersect.vec(hi), self.ref[node]
+
+
+class TriangleRows(NamedTuple):
+    """The compact layout of the triangles: ``tri`` [P + L, 3, 3], ``prim`` [P + L], padded as
+    :class:`Triangles`; a leaf's rows are read as arrays [L]."""
+
+    tri: jax.Array
+    prim: jax.Array
+
+    def block(self, first, size: int):
+        tri = jax.lax.dynamic_slice_in_dim(self.tri, first, size)
+        return intersect.vertices(tri), jax.lax.dynamic_slice_in_dim(self.prim, first, size)
+
+
+class Tables(NamedTuple):
+    nodes: object  # Nodes, CompressedNodes or NodeRows
+    triangles: object  # Triangles or TriangleRows
+
+
+def tables(bvh, *, slots: bool = True) -> Tables:
+    """The BVH in the layout the traversals gather from (computed once per traced program,
+    outside the traversal loop). ``slots``: per-slot and per-coordinate arrays, each read
+    one value per slot (:class:`Nodes`, :class:`Triangles`: the persistent lanes' layout);
+    ``False``: the compact rows (:class:`NodeRows`, :class:`TriangleRows`)."""
+    ml = bvh.max_leaf
+    pad = lambda a, fill: jnp.concatenate([a, jnp.full((ml,) + a.shape[1:], fill, a.dtype)])  # noqa: E731
+    if not slots:
+        ref = child_refs(bvh.kind, bvh.index, bvh.count)
+        return Tables(NodeRows(bvh, ref), TriangleRows(pad(bvh.tri, 0), pad(bvh.prim, -1)))
+    refs = tuple(child_refs(bvh.kind[:, s], bvh.index[:, s], bvh.count[:, s]) for s in range(bvh.width))
+    if hasattr(bvh, "qlo"):
+        nodes = CompressedNodes(_columns(bvh.origin[:, None])[0], _columns(bvh.exp[:, None])[0],
+                                _columns(bvh.qlo), _columns(bvh.qhi), refs)
+    else:
+        nodes = Nodes(_columns(bvh.lo), _columns(bvh.hi), refs)
+    rows = pad(bvh.tri.reshape(-1, 9), 0)
+    return Tables(nodes, Triangles(tuple(rows[:, c] for c in range(9)), pad(bvh.prim, -1)))
+
+
 class NodeVisit(NamedTuple):
-    refs: jnp.ndarray  # [N] child references
-    t_entry: jnp.ndarray  # [N]
-    hit: jnp.ndarray  # [N] bool
-    rank: jnp.ndarray  # [N] position among hit children, nearest first
+    """One node visit; every field but m a list over the node's slots (scalars, or [lanes]
+    arrays), or in the compact layout an array [N]."""
+
+    refs: list  # child references
+    t_entry: list  # entry distances of the hit slots (NaN for the others)
+    hit: list  # bool
+    rank: list  # position among hit children, nearest first
     m: jnp.ndarray  # [] number of hit children
 
 
-def visit_node(bvh: BVH, ray: intersect.Ray, node, t_limit) -> NodeVisit:
-    kind = bvh.kind[node]
-    lo, hi = bvh.boxes(node)
-    t_entry, hit = intersect.box_entry(ray, lo, hi, t_limit)
-    hit = hit & (kind != EMPTY)
-    rank, m = order.ranks(t_entry, hit)
-    return NodeVisit(child_refs(kind, bvh.index[node], bvh.count[node]), t_entry, hit, rank, m)
+def visit_node(tab: Tables, ray: intersect.Ray, node, t_limit) -> NodeVisit:
+    lo, hi, refs = tab.nodes.slots(node)
+    if not isinstance(refs, list):  # the compact layout: arrays [N]
+        n = refs.shape[0]
+        t, h = intersect.slab(ray, lo, hi, intersect.cull_bound(t_limit, ray.zero))
+        hit = h & (refs != 0)  # != 0: EMPTY
+        rank, m = order.ranks(t, hit)
+        return NodeVisit(refs, jnp.where(hit, t, jnp.nan), hit, rank, m)
+    n = len(refs)
+    # each hit slot's entry distance, NaN where the slot is not hit, computed once (it is read by
+    # the order, the entered child and every pushed entry: intersect.keep); then each slot's
+    # rank, or n if it is not hit, likewise
+    bound = lanes.keep(intersect.cull_bound(t_limit, ray.zero), ray.one)
+    t_entry = []
+    for s in range(n):
+        t, h = intersect.slab(ray, lo[s], hi[s], bound)
+        t_entry.append(lanes.keep(jnp.where(h & (refs[s] != 0), t, jnp.nan), ray.one))  # != 0: EMPTY
+    hit = [t == t for t in t_entry]
+    rank, _ = order.ranks(t_entry, hit)
+    code = [lanes.keep(jnp.where(h, r, n), ray.one, small=True) for h, r in zip(hit, rank)]
+    hit = [c < n for c in code]
+    m = lanes.keep(sum(h.astype(jnp.int32) for h in hit), ray.one, small=True)
+    return NodeVisit(refs, t_entry, hit, code, m)
 
 
 def child_at(v: NodeVisit, r):
-    """(ref, entry distance) of the child at rank r (r: any int32 shape)."""
-    slot = order.slots_at(v.rank, v.hit, r)
-    return v.refs[slot], v.t_entry[slot]
+    """(ref, entry distance) of the child at rank r; a rank that no hit slot holds gives slot
+    0's."""
+    return order.at_rank(v.rank, v.hit, r, v.refs), order.at_rank(v.rank, v.hit, r, v.t_entry)
 
 
 class Query(NamedTuple):
@@ -65,13 +210,36 @@ class Query(NamedTuple):
     n_hits: jnp.ndarray
 
 
-def _leaf_candidate(ray, ref, t_limit, tri, prims, max_leaf: int, intersector: str):
-    """The leaf's best candidate and its number of hits in [tmin, t_limit]: the triangle tests."""
+def leaf_candidate(tab: Tables, ray, ref, t_limit, max_leaf: int, intersector: str):
+    """The leaf's best candidate and its number of hits in [tmin, t_limit]: the triangle tests,
+    one per row of the leaf (rows past its count are masked), folded in row order."""
     first, count = decode_leaf(ref)
-    return intersect.test_leaf(ray, tri, prims, first, count, max_leaf, t_limit, intersector)
+    tris, prims = tab.triangles.block(first, max_leaf)
+    if not isinstance(tris, list):  # the compact layout: arrays [max_leaf]
+        t, u, v = intersect.triangles(ray, tris, intersector)
+        valid = (jnp.arange(max_leaf) < count) & (t <= t_limit)
+        return intersect.closest_of(t, prims, u, v, valid), jnp.sum(valid & (t < jnp.inf)).astype(jnp.int32)
+    valid = [j < count for j in range(max_leaf)]
+    hits = intersect.triangles(ray, tris, intersector)
+    best = intersect.no_hit(ray.dtype, jnp.shape(ray.tmin))
+    n = jnp.zeros(jnp.shape(ray.tmin), jnp.int32)
+    for (t, u, v), prim, ok in zip(hits, prims, valid):
+        t = lanes.keep(t, ray.one)  # read by every field of the fold
+        ok = ok & (t <= t_limit) & (t < jnp.inf)
+        best = intersect.merge(best, intersect.Best(jnp.where(ok, t, jnp.inf),
+                                                    jnp.where(ok, prim, intersect.INT_MAX), u, v))
+        n = n + ok.astype(jnp.int32)
+    return best, n
 
 
-def visit_leaf(bvh: BVH, ray, ref, q: Query, t_limit, active, intersector: str, query: str):
+LEAF_BATCH = 1 / 8
+"""Under vmap, the lanes at a leaf are tested in batches of this share of the lanes
+(:func:`trail.lanes.only_where`): one compiled copy of the triangle tests, run as many times as
+batches are needed (camera rays: about 1/8 of the lanes are at a leaf at each step)."""
+
+
+def visit_leaf(tab: Tables, max_leaf: int, ray, ref, q: Query, t_limit, active, intersector: str,
+               query: str):
     """Test leaf ``ref``'s triangles when ``active`` (the lane is at a leaf), merging its best
     candidate into ``q``. Returns (q', the leaf's triangle count).
 
@@ -79,15 +247,17 @@ def visit_leaf(bvh: BVH, ray, ref, q: Query, t_limit, active, intersector: str, 
     a leaf pay for them (a step at an interior node does not), one lane at a time it is a cond;
     an inactive lane's answer is never used, so either way the bits are the same."""
     _, count = decode_leaf(ref)
-    dt = ray.org.dtype
+    dt = ray.dtype
 
-    def test(ray, ref, t_limit, tri, prims):
-        return _leaf_candidate(ray, ref, t_limit, tri, prims, bvh.max_leaf, intersector)
+    def test(ray, ref, t_limit, tab):
+        # stored at the bucket's size, before each lane reads its answer back (intersect.keep)
+        best, n = leaf_candidate(tab, ray, ref, t_limit, max_leaf, intersector)
+        return intersect.Best(*(lanes.keep(x, ray.one) for x in best)), lanes.keep(n, ray.one)
 
-    def skip(ray, ref, t_limit, tri, prims):
+    def skip(ray, ref, t_limit, tab):
         return intersect.no_hit(dt), jnp.asarray(0, jnp.int32)
 
-    cand, n_valid = lanes.only_where(test, skip, active, ray, ref, t_limit, bvh.tri, bvh.prim)
+    cand, n_valid = lanes.only_where(test, skip, active, ray, ref, t_limit, tab, bucket=LEAF_BATCH)
     best = intersect.merge(q.best, cand)
     best = intersect.Best(*(jnp.where(active, b, o) for b, o in zip(best, q.best)))
     n_hits = q.n_hits + jnp.where(active, n_valid, 0).astype(jnp.int32)

@@ -22,8 +22,38 @@ COMMANDS = {
 }
 
 
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, ``PROG: error: MESSAGE`` (exit 2),
+    without the usage text before it (``--help`` prints that)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def number(kind=int, *, least=None, above=None, most=None):
+    """An argparse ``type``: ``kind`` (int or float) at least ``least``, above ``above``, at
+    most ``most``; a value outside is a usage error naming it (a budget below 1 example, 0
+    minutes ...)."""
+    def parse(text):
+        try:
+            x = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if least is not None and not x >= least:
+            raise argparse.ArgumentTypeError(f"{text} must be >= {least}")
+        if above is not None and not x > above:
+            raise argparse.ArgumentTypeError(f"{text} must be > {above}")
+        if most is not None and not x <= most:
+            raise argparse.ArgumentTypeError(f"{text} must be <= {most}")
+        return x
+
+    parse.__name__ = kind.__name__  # what argparse names in "invalid ... value"
+    return parse
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="trail", description=__doc__.split("\n")[0])
+    parser = Parser(prog="trail", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     modules = {}
     for name, (module, help_) in COMMANDS.items():

@@ -103,7 +103,13 @@ Theorems checked per configuration (see :func:`check`)
   leaf for leaf (cull "distance": F+cull), for every query kind.
 - ``termination``: no traversal reaches its iteration cap, R(k) holds at most k entries (never
   more than F for cull "none"), restarts <= steps(F) and steps(R) <= steps(F) + restarts *
-  depth (+ steps(F) for the parent variant, which re-intersects parents).
+  depth (+ steps(F) for the parent variant, which re-intersects parents), and R(k) visits no
+  more leaves than every leaf of the tree once per descent.
+
+These are the clauses of :mod:`properties.theorems` (the optional fields' ones shared through
+:mod:`properties.reported`). For an implementation (``trail prove --impl``) only the variants
+it declares run and are judged, and a clause that reads an optional field is judged where the
+traversals it compares report it (:data:`properties.reported.WHEN_MISSING`).
 
 The iteration caps are those of the kernels on the bucket's padded tree (a few hundred
 iterations), so a restart that loops shows up as ``exhausted`` within the batch, with its
@@ -122,6 +128,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from properties import reported as P
+from properties.reported import Runs
 from trail import full_stack, intersect, restart
 from trail.bvh import BVH, LEAF as K_LEAF, NODE as K_NODE, MAX_WIDTH, MIN_WIDTH
 
@@ -582,26 +590,8 @@ CULLS = ("none", "distance", "parent")  # trail.restart.CULLS
 QUERIES = ("closest", "any", "all")  # trail.visit.QUERIES
 
 
-class Runs(NamedTuple):
-    """Plain numpy results of many traversals of one ray each; every array has the same
-    leading dimensions (configurations, then the variant axes), ``leaves`` one more (the visit
-    record: leaf ids, the first triangle row of each leaf, -1 past ``n_leaves``)."""
-
-    t: np.ndarray
-    prim: np.ndarray  # -1: no hit
-    u: np.ndarray
-    v: np.ndarray
-    n_hits: np.ndarray
-    leaves: np.ndarray
-    n_leaves: np.ndarray
-    steps: np.ndarray
-    restarts: np.ndarray
-    max_stack: np.ndarray
-    exhausted: np.ndarray
-
-
 class Results(NamedTuple):
-    """What the checks read: brute force [B] (t, prim, u, v only; the rest zero), F [B, 2, 3]
+    """What the checks read: brute force [B] (t, prim, u, v only; the rest unreported), F [B, 2, 3]
     (cull none/distance x query closest/any/all) and R [B, len(ks), 3, 3] (k x cull
     none/distance/parent x query)."""
 
@@ -620,6 +610,8 @@ class KernelTraversal:
     :func:`prove` (another implementation of the traversals)."""
 
     def __init__(self, chunk: int = 1024, label: Optional[str] = None):
+        if int(chunk) < 1:
+            raise ValueError(f"chunk={chunk} must be >= 1 (configurations per compiled call)")
         self.chunk = int(chunk)
         self.label = label
 
@@ -654,12 +646,11 @@ class ProtocolTraversal:
     the :class:`Results` is its F (cull none, closest hit), compared with the configuration's own
     answer by its declared comparison (``"bitwise"``: t exactly; ``"prim"``: the same primitive,
     t within ``t_tolerance`` relative, see :attr:`t_tolerance`), and R(k), F+cull against it bit
-    for bit (t, prim, u, v: one arithmetic). Variants it does not declare are filled with copies
-    of ones it does (F+cull's closest-hit record left empty, so the visit-set relations hold
-    vacuously) and :attr:`variants` says which (cull, query) failures :func:`prove` keeps.
-    Fields it does not report (u, v, steps, restarts, max_stack, exhausted) are zero, so the
-    checks that read them hold vacuously; an unreported ``n_hits`` is 1 for a hit, 0 for a miss.
-    One Python call per configuration and variant: slow, use ``--limit`` or small bounds."""
+    for bit (t, prim, u, v: one arithmetic). Variants it does not declare are never called and
+    never judged (:attr:`declared`, which :func:`check` reads); fields it does not report are
+    marked so (``Runs.reported``) and judged as :mod:`properties.reported` says, as ``trail
+    check`` judges them. One Python call per configuration and variant: slow, use ``--limit``
+    or small bounds."""
 
     def __init__(self, impl):
         from properties import protocol
@@ -669,7 +660,7 @@ class ProtocolTraversal:
         self.culls, self.queries = protocol.culls_of(impl), protocol.queries_of(impl)
         compare, tol = protocol.compare_of(impl)
         self.t_tolerance = 0.0 if compare == "bitwise" else tol
-        self.variants = np.array([[c in self.culls and q in self.queries for q in QUERIES]
+        self.declared = np.array([[c in self.culls and q in self.queries for q in QUERIES]
                                   for c in CULLS])
 
     def __call__(self, batch: Batch, bucket: Bucket, ks: Sequence[int]) -> Results:
@@ -680,7 +671,7 @@ class ProtocolTraversal:
         b, cap = len(batch.width), bucket.record
         full, rs = _blank((b, 2, 3), cap), _blank((b, len(ks), 3, 3), cap)
         cq = [(ci, c, qi, q) for ci, c in enumerate(CULLS) for qi, q in enumerate(QUERIES)
-              if c in self.culls and q in self.queries]
+              if self.declared[ci, qi]]
         for i in range(b):
             w = int(batch.width[i])
             arrays = protocol.Arrays(
@@ -695,51 +686,36 @@ class ProtocolTraversal:
                     _put(full, (i, ci, qi), protocol.run(self.impl, arrays, rays, k=None, cull=c, query=q))
                 for ki, k in enumerate(ks):
                     _put(rs, (i, ki, ci, qi), protocol.run(self.impl, arrays, rays, k=int(k), cull=c, query=q))
-        for qi, q in enumerate(QUERIES):  # what the implementation does not declare
-            if q not in self.queries:
-                _copy(full, (slice(None), slice(None), qi), (slice(None), slice(None), 0), hits=True)
-                _copy(rs, (Ellipsis, qi), (Ellipsis, 0), hits=True)
-        if "distance" not in self.culls:
-            _copy(full, (slice(None), 1), (slice(None), 0))
-            full["n_leaves"][:, 1, 0] = 0
-            full["leaves"][:, 1, 0] = -1
-        for ci, c in enumerate(CULLS):
-            if c not in self.culls:
-                _copy(rs, (slice(None), slice(None), ci), (slice(None), slice(None), 0))
         brute = {f: x[:, 0, 0] for f, x in full.items()}
         return Results(Runs(**brute), Runs(**full), Runs(**rs))
 
 
 def _blank(shape, cap) -> dict:
+    """Arrays for the results of ``shape`` traversals: nothing reported, empty records."""
     out = {f: np.zeros(shape, np.float64) for f in ("t", "u", "v")}
     out.update({f: np.zeros(shape, np.int32) for f in ("prim", "n_hits", "n_leaves", "steps",
                                                        "restarts", "max_stack")})
     out["exhausted"] = np.zeros(shape, bool)
+    out["reported"] = np.zeros(shape, np.uint8)
     out["leaves"] = np.full(shape + (cap,), -1, np.int32)
     return out
 
 
 def _put(runs: dict, at, r) -> None:
     """One protocol answer (a harness.Result for one ray) into the arrays at index ``at``."""
-    t, prim = float(r.t[0]), int(r.prim[0])
-    runs["t"][at], runs["prim"][at] = t, prim
-    for f, x in (("u", r.u), ("v", r.v)):
-        runs[f][at] = 0.0 if x is None or t == np.inf else float(x[0])
-    runs["n_hits"][at] = int(prim >= 0) if r.n_hits is None else int(r.n_hits[0])
-    for f in ("steps", "restarts", "max_stack", "exhausted"):
-        x = getattr(r.stats, f)
-        runs[f][at] = 0 if x is None else x[0]
+    runs["t"][at], runs["prim"][at] = r.t[0], r.prim[0]
+    bits = 0
+    for f, x in P.optional_of(r).items():
+        if x is not None:
+            runs[f][at] = x[0]
+            bits |= int(P.BIT[f])
+    runs["reported"][at] = bits
+    if runs["t"][at] == np.inf:  # a miss has no barycentrics (as the kernels' results say)
+        runs["u"][at] = runs["v"][at] = 0.0
     n = int(r.n_leaves[0])
     runs["n_leaves"][at] = n  # more than the record holds: check() reads it as an overflow
     m = min(n, runs["leaves"].shape[-1], r.leaves.shape[1])
     runs["leaves"][at][:m] = r.leaves[0, :m]
-
-
-def _copy(runs: dict, dst, src, *, hits: bool = False) -> None:
-    for f, x in runs.items():
-        x[dst] = x[src]
-    if hits:  # a query filled from closest-hit: one hit counted when there is one
-        runs["n_hits"][dst] = runs["prim"][dst] >= 0
 
 
 def _to_numpy(res, n) -> Results:
@@ -751,7 +727,8 @@ def _to_numpy(res, n) -> Results:
             miss = t == np.inf
             return Runs(t, np.where(miss, -1, np.asarray(best.prim)[:n]).astype(np.int32),
                         np.where(miss, 0, np.asarray(best.u)[:n]), np.where(miss, 0, np.asarray(best.v)[:n]),
-                        z, np.zeros((len(z), 0), np.int32), z, z, z, z, z.astype(bool))
+                        z, np.zeros((len(z), 0), np.int32), z, z, z, z, z.astype(bool),
+                        np.full(len(z), P.BIT["u"] | P.BIT["v"], np.uint8))  # (t, prim, u, v)
         best = tr.query.best
         t = np.asarray(best.t)[:n]
         miss = t == np.inf
@@ -761,7 +738,7 @@ def _to_numpy(res, n) -> Results:
                     np.asarray(tr.query.n_hits)[:n], np.asarray(tr.record.leaves)[:n],
                     np.asarray(tr.record.n)[:n], np.asarray(s.steps)[:n],
                     np.asarray(s.restarts)[:n], np.asarray(s.max_stack)[:n],
-                    np.asarray(s.exhausted)[:n])
+                    np.asarray(s.exhausted)[:n], np.full(t.shape, P.EVERY, np.uint8))
     brute, full, restart = res
     return Results(runs(brute, True), runs(full), runs(restart))
 
@@ -815,37 +792,14 @@ REPLAYS = {"closest_hit": "closest_hit_bit_identical",
            "termination": "terminates_within_bound"}
 
 
-def _bits(x):
-    x = np.asarray(x)
-    if x.dtype == np.float64:  # an implementation's own results (ProtocolTraversal)
-        return x.view(np.uint64)
-    return x.astype(np.float32).view(np.uint32)
-
-
-def _same_hit(a: Runs, b: Runs):
-    """(t, prim, u, v) equal bit for bit, a against b broadcast."""
-    ok = None
-    for f in ("t", "prim", "u", "v"):
-        x, y = getattr(a, f), getattr(b, f)
-        x, y = (x, y) if f == "prim" else (_bits(x), _bits(y))
-        e = x == y
-        ok = e if ok is None else ok & e
-    return ok
-
-
 # leaf id -> its bit in a record's set; every id outside 0 ... 62 (never a row of a bounded
 # tree: rows <= 48) shares bit 63, so an out-of-range id is in no set F's or R's ids can match
 _BIT = np.concatenate([np.uint64(1) << np.arange(63, dtype=np.uint64), [np.uint64(1) << np.uint64(63)]])
 
 
-def _valid(leaves, n):
-    cap = leaves.shape[-1]
-    return np.arange(cap, dtype=np.int32) < np.minimum(n, cap)[..., None]
-
-
 def _seq_mask(leaves, n):
     """Bitmask (uint64) of the leaf ids in each record, and whether each record entry is valid."""
-    valid = _valid(leaves, n)
+    valid = P.record_valid(leaves, n)
     ids = np.where((leaves >= 0) & (leaves < 63), leaves, 63)
     bits = np.where(valid, _BIT[ids], np.uint64(0))
     mask = bits[..., 0].copy()
@@ -878,47 +832,52 @@ def _subsequence(r_leaves, r_n, f_leaves, f_n, rows):
     return inc.all(axis=-1)
 
 
-def _same_record(a_leaves, a_n, b_leaves, b_n):
-    return (a_n == b_n) & ((a_leaves == b_leaves) | ~_valid(a_leaves, a_n)).all(axis=-1)
+def _at(runs: Runs, *index) -> Runs:
+    """The runs at ``index`` of their leading dimensions (the record axis kept)."""
+    return Runs(*(np.asarray(getattr(runs, f))[index] for f in Runs._fields))
 
 
 def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False,
-          t_tolerance: float = 0.0):
+          t_tolerance: float = 0.0, declared=None):
     """The theorems on plain results (module docstring: Theorems checked). Returns {theorem:
     failure mask [B, K, 3, 3]}; with ``judged``, also {theorem: [B] whether the theorem judged
     the configuration at all} (no_restart only where some k >= F's deepest stack use).
     ``t_tolerance`` > 0: brute force's t need only lie within it (relative) of the
-    configuration's own (an implementation compared by primitive, see ProtocolTraversal)."""
+    configuration's own (an implementation compared by primitive, see ProtocolTraversal).
+    ``declared`` [3, 3] (cull x query, default all): the variants that ran; a clause that
+    compares a variant that did not is not judged, and no variant that did not is failed.
+    Optional fields are judged where reported (:mod:`properties.reported`, the same clauses as
+    :mod:`properties.theorems`)."""
     F, R, brute = res.full, res.restart, res.brute
     b = len(brute.t)
     shape = R.t.shape  # [B, K, 3, 3]
+    dec = np.ones((3, 3), bool) if declared is None else np.asarray(declared, bool)
     k = np.asarray(ks, np.int32)[None, :, None, None]
     rows = batch.tri.shape[1]
+    every = slice(None)
     out = {}
 
     def per_config(x):
         return np.broadcast_to(np.asarray(x).reshape((b,) + (1,) * 3), shape)
+
+    def lead(runs: Runs, dims) -> Runs:  # [B, ...] -> [B, 1 x dims, ...]: against R's axes
+        return Runs(*(np.expand_dims(np.asarray(getattr(runs, f)), tuple(range(1, 1 + dims)))
+                      for f in Runs._fields))
 
     # closest hit: the realisation's own answer, then brute force = F = F+cull = R(k)
     with np.errstate(invalid="ignore"):
         near = (brute.t == batch.expect_t) | (np.abs(brute.t - batch.expect_t)
                                               <= t_tolerance * np.abs(batch.expect_t))
     realised = near & (brute.prim == batch.expect_prim)
-    f_ok = _same_hit(Runs(*(getattr(F, f)[:, :, 0] for f in Runs._fields)),
-                     Runs(*(np.asarray(getattr(brute, f))[:, None] for f in Runs._fields))).all(axis=1)
-    br4 = Runs(*(np.asarray(getattr(brute, f)).reshape((b, 1, 1) + np.shape(getattr(brute, f))[1:])
-                 for f in Runs._fields))
-    r_ok = _same_hit(Runs(*(getattr(R, f)[:, :, :, 0] for f in Runs._fields)), br4)  # [B, K, 3]
-    fail = ~per_config(realised & f_ok)
-    fail = fail | np.broadcast_to(~r_ok[..., None], shape)
-    out["closest_hit"] = fail
+    f_bad = (P.hit_differs(_at(F, every, every, 0), lead(brute, 1), bits=True) & dec[:2, 0]).any(axis=1)
+    r_bad = P.hit_differs(_at(R, every, every, every, 0), lead(brute, 2), bits=True)  # [B, K, 3]
+    out["closest_hit"] = ~per_config(realised & ~f_bad) | np.broadcast_to(r_bad[..., None], shape)
 
     # visit sets on closest-hit queries: no leaf twice, F+cull <= R <= F, R's order in F's
-    f0 = Runs(*(getattr(F, f)[:, 0, 0] for f in Runs._fields))
-    fc = Runs(*(getattr(F, f)[:, 1, 0] for f in Runs._fields))
-    r0 = Runs(*(getattr(R, f)[:, :, :, 0] for f in Runs._fields))  # [B, K, 3]
+    f0, fc, r0 = _at(F, every, 0, 0), _at(F, every, 1, 0), _at(R, every, every, every, 0)  # r0: [B, K, 3]
     f_mask, _ = _seq_mask(f0.leaves, f0.n_leaves)
     fc_mask, _ = _seq_mask(fc.leaves, fc.n_leaves)
+    fc_mask = np.where(dec[1, 0], fc_mask, np.uint64(0))  # no F+cull: nothing R must visit
     r_mask, _ = _seq_mask(r0.leaves, r0.n_leaves)
     f_mask, fc_mask = f_mask[:, None, None], fc_mask[:, None, None]
     bad = _twice(r0.leaves, r0.n_leaves)
@@ -932,47 +891,46 @@ def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False
     bad = np.zeros(shape, bool)
     bad_f = np.zeros(b, bool)
     for q in (1, 2):
-        fq = Runs(*(getattr(F, f)[:, 0, q] for f in Runs._fields))
-        fcq = Runs(*(getattr(F, f)[:, 1, q] for f in Runs._fields))
-        rq = Runs(*(getattr(R, f)[:, :, :, q] for f in Runs._fields))  # [B, K, 3]
-        fq4 = Runs(*(np.asarray(getattr(fq, f)).reshape((b, 1, 1) + np.shape(getattr(fq, f))[1:])
-                     for f in Runs._fields))
-        same = _same_record(rq.leaves, rq.n_leaves, fq4.leaves, fq4.n_leaves)
-        same &= _same_hit(rq, fq4) & (rq.n_hits == fq4.n_hits)
-        bad[..., q] |= ~same
-        bad_f |= ~(_same_record(fcq.leaves, fcq.n_leaves, fq.leaves, fq.n_leaves)
-                   & _same_hit(fcq, fq) & (fcq.n_hits == fq.n_hits))
-    f_all = Runs(*(getattr(F, f)[:, 0, 2] for f in Runs._fields))
-    f_any = Runs(*(getattr(F, f)[:, 0, 1] for f in Runs._fields))
-    bad_f |= (f_any.prim >= 0) != (f_all.n_hits > 0)
+        if not dec[0, q]:
+            continue
+        fq, fcq, rq = _at(F, every, 0, q), _at(F, every, 1, q), _at(R, every, every, every, q)  # rq: [B, K, 3]
+        fq3 = lead(fq, 2)
+        bad[..., q] |= (P.record_differs(rq, fq3) | P.hit_differs(rq, fq3, bits=True)
+                        | P.count_differs(rq, fq3))
+        if dec[1, q]:
+            bad_f |= P.record_differs(fcq, fq) | P.hit_differs(fcq, fq, bits=True) | P.count_differs(fcq, fq)
+    if dec[0, 1] and dec[0, 2]:
+        bad_f |= P.occlusion_differs(_at(F, every, 0, 1), _at(F, every, 0, 2))
     out["fixed_interval"] = bad | per_config(bad_f)
 
     # enough stack: k >= F's deepest stack use -> no restart, same steps and leaves
     bad = np.zeros(shape, bool)
     seen_nr = np.zeros(b, bool)
-    for c, fi in ((0, 0), (1, 1)):  # R cull none vs F; R cull distance vs F+cull
-        fr = Runs(*(np.expand_dims(getattr(F, f)[:, fi], 1) for f in Runs._fields))  # [B, 1, 3]
-        rr = Runs(*(getattr(R, f)[:, :, c] for f in Runs._fields))  # [B, K, 3]
-        ok_k = fr.max_stack <= k[:, :, 0, 0][..., None]
-        ok = (rr.restarts == 0) & (rr.steps == fr.steps) & _same_record(rr.leaves, rr.n_leaves,
-                                                                       fr.leaves, fr.n_leaves)
-        bad[:, :, c] |= ok_k & ~ok
+    full_size = np.maximum(1, batch.depth * (batch.width - 1)).reshape(b, 1, 1)
+    for c in (0, 1):  # R cull none vs F; R cull distance vs F+cull
+        if not dec[c, 0]:
+            continue
+        fr = lead(_at(F, every, c), 1)  # [B, 1, 3]
+        rr = _at(R, every, every, c)  # [B, K, 3]
+        ok_k = (P.stack_use(fr, full_size) <= k[:, :, 0, 0][..., None]) & dec[c]
+        bad[:, :, c] |= ok_k & (P.restarted(rr) | P.steps_differ(rr, fr) | P.record_differs(rr, fr))
         seen_nr |= ok_k.any(axis=(1, 2))
     out["no_restart"] = bad
 
     # termination and the step bound
     depth = batch.depth.reshape(b, 1, 1, 1)
-    fs = Runs(*(np.expand_dims(getattr(F, f)[:, 0], (1, 2)) for f in Runs._fields))  # [B,1,1,3]
-    bad = R.exhausted | (R.max_stack > k)
-    bad[:, :, 0] |= R.max_stack[:, :, 0] > fs.max_stack[:, :, 0]
-    bad |= R.restarts > fs.steps
-    parent = (np.arange(3) == 2).reshape(1, 1, 3, 1)
-    bad |= R.steps > fs.steps + R.restarts * depth + np.where(parent, fs.steps, 0)
-    out["termination"] = bad | per_config(F.exhausted.any(axis=(1, 2)))
+    leaves = (batch.kind == K_LEAF).sum(axis=(1, 2)).reshape(b, 1, 1, 1)
+    fs = lead(_at(F, every, 0), 2)  # [B, 1, 1, 3]
+    bad = P.gave_up(R) | P.over_k(R, k) | P.restarts_over_steps(R, fs) | P.leaves_over_bound(R, leaves)
+    bad[:, :, 0] |= P.over_full(_at(R, every, every, 0), _at(fs, every, every, 0))
+    bad |= P.steps_over_bound(R, fs, depth, (np.arange(3) == 2).reshape(1, 1, 3, 1))
+    out["termination"] = bad | per_config((P.gave_up(F) & dec[:2]).any(axis=(1, 2)))
+    out = {t: m & dec for t, m in out.items()}  # a variant that did not run fails nothing
     if not judged:
         return out
     seen = {t: np.ones(b, bool) for t in THEOREMS}
     seen["no_restart"] = seen_nr
+    seen["fixed_interval"] = np.full(b, bool(dec[0, 1] or dec[0, 2]))  # its queries declared
     return out, seen
 
 
@@ -1012,12 +970,19 @@ class Counterexample(NamedTuple):
             lines.append(f"  node {row} slot {s}: a box the ray misses")
         lines.append("ray: origin (0, 0.5, 0.5), direction (1, 0, 0), interval [0, inf)")
         for label, r in self.results.items():
+            if r is None:
+                lines.append(f"  {label:>24}: not declared (not run)")
+                continue
             if label == "brute force":
                 lines.append(f"  {label:>24}: t={r['t']} prim={r['prim']}")
                 continue
-            lines.append(f"  {label:>24}: t={r['t']} prim={r['prim']} hits={r['n_hits']} "
-                         f"steps={r['steps']} restarts={r['restarts']} max_stack={r['max_stack']} "
-                         f"exhausted={r['exhausted']} leaves={r['leaves']}")
+            got = {f: "?" if r[f] is None else r[f] for f in ("n_hits", "steps", "restarts",
+                                                             "max_stack", "exhausted")}
+            lines.append(f"  {label:>24}: t={r['t']} prim={r['prim']} hits={got['n_hits']} "
+                         f"steps={got['steps']} restarts={got['restarts']} max_stack={got['max_stack']} "
+                         f"exhausted={got['exhausted']} leaves={r['leaves']}")
+        if any(r is not None and None in r.values() for r in self.results.values()):
+            lines.append("  (?: a field the implementation does not report)")
         return "\n".join(lines)
 
     def case(self):
@@ -1025,19 +990,25 @@ class Counterexample(NamedTuple):
 
 
 def _one(runs: Runs, index) -> dict:
+    """One traversal's results for the report; a field it did not report is None."""
     r = {f: np.asarray(getattr(runs, f))[index] for f in Runs._fields}
     n = int(r["n_leaves"]) if np.ndim(r["n_leaves"]) == 0 else 0
-    return {"t": float(r["t"]), "prim": int(r["prim"]), "n_hits": int(r["n_hits"]),
-            "steps": int(r["steps"]), "restarts": int(r["restarts"]),
-            "max_stack": int(r["max_stack"]), "exhausted": bool(r["exhausted"]),
-            "leaves": [int(x) for x in np.asarray(r["leaves"])[:min(n, np.size(r["leaves"]))]] + (
-                ["..."] if n > np.size(r["leaves"]) else [])}
+    out = {"t": float(r["t"]), "prim": int(r["prim"]),
+           "leaves": [int(x) for x in np.asarray(r["leaves"])[:min(n, np.size(r["leaves"]))]] + (
+               ["..."] if n > np.size(r["leaves"]) else [])}
+    for f, kind in (("n_hits", int), ("steps", int), ("restarts", int), ("max_stack", int),
+                    ("exhausted", bool)):
+        out[f] = kind(r[f]) if int(r["reported"]) & int(P.BIT[f]) else None
+    return out
 
 
-def _results_of(res: Results, i, ki, ci, qi, ks) -> dict:
+def _results_of(res: Results, i, ki, ci, qi, ks, declared=None) -> dict:
+    """The failing configuration's traversals, by label; None for a variant the traversal does
+    not declare (``declared`` [cull, query]; None: all), which never ran."""
+    ran = (lambda c, q: True) if declared is None else (lambda c, q: bool(declared[c, q]))
     out = {"brute force": _one(res.brute, i),
            f"F {QUERIES[qi]}": _one(res.full, (i, 0, qi)),
-           f"F+cull {QUERIES[qi]}": _one(res.full, (i, 1, qi)),
+           f"F+cull {QUERIES[qi]}": _one(res.full, (i, 1, qi)) if ran(1, qi) else None,
            f"R({ks[ki]}) {CULLS[ci]} {QUERIES[qi]}": _one(res.restart, (i, ki, ci, qi))}
     if qi != 0:
         out["F closest"] = _one(res.full, (i, 0, 0))
@@ -1072,18 +1043,21 @@ class Table(NamedTuple):
         return "\n".join([line(head), line(["-" * w for w in widths])] + [line(b) for b in body])
 
 
-def plan(bounds: Bounds, batch: int = 8192) -> list:
+def plan(bounds: Bounds, batch: int = 8192, limit: Optional[int] = None) -> list:
     """The batches of a run, in enumeration order: lists of shapes (those with configurations),
     the first small (1024 configurations, doubling up to ``batch``) so that a fault found early
     (often one that loops to the iteration cap, which makes its batch slow) is reported within
-    seconds."""
-    out, cur, n = [], [], 0
+    seconds. ``limit``: only the shapes up to the one whose configurations reach it."""
+    out, cur, n, total = [], [], 0, 0
     for shape in shapes(bounds):
+        if limit is not None and total >= limit:
+            break
         size = len(geometries(layout(shape).skeleton, bounds.values, bounds.prim_orders).order)
         if size == 0:
             continue
         cur.append(shape)
         n += size
+        total += size
         if n >= min(batch, 1024 << len(out)):
             out.append(cur)
             cur, n = [], 0
@@ -1122,14 +1096,14 @@ def _judge_batch(traced: Traced, traversal, ks) -> dict:
     configuration of the batch, ranked (shape in the batch, distance values used,
     configuration of the shape)."""
     meta = traced.meta
+    declared = getattr(traversal, "declared", None)  # [cull, query] that ran (None: all)
     per_shape = [None] * len(meta)
     judged = {t: 0 for t in THEOREMS}
     failing, n = {}, 0
     for idxs, bt, res in traced.groups:
         n += len(bt.width)
-        fails, seen = check(res, bt, ks, judged=True, t_tolerance=getattr(traversal, "t_tolerance", 0.0))
-        if getattr(traversal, "variants", None) is not None:  # [cull, query] it declares
-            fails = {t: m & traversal.variants for t, m in fails.items()}
+        fails, seen = check(res, bt, ks, judged=True, t_tolerance=getattr(traversal, "t_tolerance", 0.0),
+                            declared=declared)
         sizes = [len(meta[i][1].order) for i in idxs]
         which = np.repeat(np.asarray(idxs), sizes)  # the shape's place in the batch
         offset = np.cumsum([0] + sizes)
@@ -1150,7 +1124,7 @@ def _judge_batch(traced: Traced, traversal, ks) -> dict:
             if t in failing and failing[t][:3] <= rank:
                 continue
             ki, ci, qi = (int(x) for x in np.argwhere(fails[t][best])[0])
-            failing[t] = (*rank, ki, ci, qi, _results_of(res, best, ki, ci, qi, ks))
+            failing[t] = (*rank, ki, ci, qi, _results_of(res, best, ki, ci, qi, ks, declared))
     return {"n": n, "per_shape": per_shape, "seconds": time.time() - traced.start[0],
             "cpu": time.process_time() - traced.start[1], "judged": judged, "failing": failing}
 
@@ -1175,8 +1149,8 @@ def prove(bounds: Bounds, *, traversal=None, stop_at_first: bool = True, progres
           batch: int = 8192, limit: Optional[int] = None, workers: int = 1):
     """Check every configuration within ``bounds``, smallest first. ``traversal``: a
     :class:`KernelTraversal` (default) or any callable with its signature. ``progress``: a
-    callable(done, total, seconds) or None. ``limit``: stop after the batch in which about
-    this many configurations are done (a partial run, counted as such). Returns
+    callable(done, total, seconds) or None. ``limit``: stop after the shape whose
+    configurations reach this many (a partial run, counted as such). Returns
     (:class:`Table`, [:class:`Counterexample`], smallest first): with ``stop_at_first`` the run
     ends with the first batch that fails, and each theorem failing there gives its smallest
     failing configuration; otherwise the whole run goes on and each theorem gives its first.
@@ -1191,6 +1165,10 @@ def prove(bounds: Bounds, *, traversal=None, stop_at_first: bool = True, progres
     workers = int(workers)
     if workers < 1:
         raise ValueError(f"workers={workers} must be >= 1")
+    if limit is not None and int(limit) < 1:
+        raise ValueError(f"limit={limit} must be >= 1 (configurations to check)")
+    if int(batch) < 1:
+        raise ValueError(f"batch={batch} must be >= 1")
     buckets = {w: bucket_of(bounds, w) for w in range(bounds.min_width, bounds.max_width + 1)}
     ks = bounds.ks
     total = count(bounds) if limit is None else min(limit, count(bounds))
@@ -1199,7 +1177,7 @@ def prove(bounds: Bounds, *, traversal=None, stop_at_first: bool = True, progres
     found = {}
     t0, c0 = time.time(), time.process_time()
     state = {"done": 0, "shapes": 0, "worker_cpu": 0.0}
-    batches = plan(bounds, batch)
+    batches = plan(bounds, batch, limit)
 
     def merge(batch_shapes, s):
         for key, n, seen in s["per_shape"]:
@@ -1305,18 +1283,21 @@ def _progress(out):
 
 
 def add_arguments(p):
+    from trail.cli import number
+
     p.add_argument("--bounds", choices=sorted(BOUNDS), default="ci",
                    help="a named bound set (default ci: every planted fault within two minutes)")
     for f in dataclasses.fields(Bounds):
         if f.name != "name":
-            p.add_argument(f"--{f.name.replace('_', '-')}", type=int, default=None,
+            p.add_argument(f"--{f.name.replace('_', '-')}", type=number(int), default=None,
                            help=f"override the bound {f.name}")
     p.add_argument("--all", action="store_true",
                    help="go on after the first failing batch (the first counterexample of every theorem)")
-    p.add_argument("--limit", type=int, default=None,
-                   help="stop after the batch in which this many configurations are done")
-    p.add_argument("--chunk", type=int, default=1024, help="configurations per compiled call")
-    p.add_argument("--workers", type=int, default=1,
+    p.add_argument("--limit", type=number(int, least=1), default=None,
+                   help="stop after the tree shape whose configurations reach this many (>= 1)")
+    p.add_argument("--chunk", type=number(int, least=1), default=1024,
+                   help="configurations per compiled call")
+    p.add_argument("--workers", type=number(int, least=1), default=1,
                    help="processes (one per core): the batches split between them, each compiles "
                         "once; the same counterexamples and counts as with 1")
     p.add_argument("--repro-dir", default="fuzz/found", help="where counterexamples are written")
@@ -1327,20 +1308,31 @@ def add_arguments(p):
     return p
 
 
+def stated(traversal) -> tuple:
+    """The theorems ``traversal`` is judged on: all, except fixed_interval for an
+    implementation that declares neither the any-hit nor the all-hits query."""
+    queries = getattr(traversal, "queries", QUERIES)
+    return tuple(t for t in THEOREMS if t != "fixed_interval" or {"any", "all"} & set(queries))
+
+
 def run_from_args(args) -> int:
     over = {f.name: getattr(args, f.name) for f in dataclasses.fields(Bounds)
             if f.name != "name" and getattr(args, f.name, None) is not None}
     base = BOUNDS[args.bounds]
-    bounds = dataclasses.replace(base, name=base.name if not over else f"{base.name}+", **over)
     out = sys.stdout
     impl = None
-    if getattr(args, "impl", None):
-        from properties import protocol
+    try:
+        bounds = dataclasses.replace(base, name=base.name if not over else f"{base.name}+", **over)
+        if getattr(args, "impl", None):
+            from properties import protocol
 
-        impl = protocol.load(args.impl)
-        traversal = ProtocolTraversal(impl)
-    else:
-        traversal = KernelTraversal(args.chunk)
+            impl = protocol.load(args.impl)
+            traversal = ProtocolTraversal(impl)
+        else:
+            traversal = KernelTraversal(args.chunk)
+    except ValueError as e:
+        print(f"trail prove: {e}", file=sys.stderr)
+        return 2
     total = count(bounds)
     out.write(f"trail prove: bounds {bounds.name}: {bounds.describe()}\n"
               f"{total:,} configurations, each with R(k) for k = 0...{bounds.max_depth + 1} x cull "
@@ -1349,16 +1341,28 @@ def run_from_args(args) -> int:
               f"{total:,} configurations of implementation {args.impl}, each with R(k) for k = "
               f"0...{bounds.max_depth + 1} and F (k=None) x cull {'/'.join(traversal.culls)} x query "
               f"{'/'.join(traversal.queries)}, checked against its own F (cull none, closest hit)\n")
-    table, found = prove(bounds, traversal=traversal, stop_at_first=not args.all,
-                         progress=_progress(out), limit=args.limit, workers=args.workers)
+    try:
+        table, found = prove(bounds, traversal=traversal, stop_at_first=not args.all,
+                             progress=_progress(out), limit=args.limit, workers=args.workers)
+    except ValueError as e:  # an argument out of range, or an implementation's malformed answer
+        print(f"\ntrail prove: {e}", file=sys.stderr)
+        return 2
     out.write("\n" + table.format() + "\n")
     out.write(f"{table.configurations:,} configurations in {table.seconds:.1f} s "
               f"({table.configurations / max(table.seconds, 1e-9) * 60:,.0f}/min wall, "
               f"{table.configurations / max(table.cpu_seconds, 1e-9) * 60:,.0f} per CPU-minute)\n")
-    if not found:
+    idle = [t for t in stated(traversal) if table.judged[t] == 0]
+    for t in idle:  # nothing judged is not a proof
+        out.write(f"NOT JUDGED: theorem {t} judged no configuration"
+                  + (" (its precondition, k >= F's stack use, never held: F's max_stack not "
+                     "reported, and no k reaches the full stack's size depth * (N - 1))"
+                     if t == "no_restart" else "") + "\n")
+    if not found and not idle:
         verdict = "every configuration" if table.configurations == total else "every configuration checked"
         out.write(f"PROVED for {verdict} within the bounds: no theorem fails.\n")
         return 0
+    if not found:
+        return 1
     import pathlib
 
     for ce in found:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from properties import harness, protocol
+from properties import reported as P
 from trail.build import FLOAT32_RANGE
 from properties.harness import RECORD
 
@@ -82,18 +83,13 @@ def _short_of_full(r, i) -> bool:
     return r.n_leaves[i] < r.leaves.shape[1]
 
 
-def _hit_fields(r):
-    return {f: x for f, x in (("t", r.t), ("prim", r.prim), ("u", r.u), ("v", r.v)) if x is not None}
-
-
 def _assert_same(case: Case, a, b, name_a: str, name_b: str):
-    """(t, prim, u, v) bit for bit (u, v where both report them); NaN equals NaN."""
-    fa, fb = _hit_fields(a), _hit_fields(b)
-    for f in (f for f in fa if f in fb):
-        x, y = fa[f], fb[f]
-        same = (x == y) | ((x != x) & (y != y))
-        if not same.all():
-            i = int(np.flatnonzero(~same)[0])
+    """(t, prim, u, v) the same values (u, v where both report them, :mod:`properties.reported`);
+    NaN equals NaN."""
+    differ = P.hit_fields_differ(P.runs_of(a), P.runs_of(b), bits=False)
+    for f, bad in differ.items():
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
             raise AssertionError(
                 f"{name_a} and {name_b} disagree on ray {i} ({case.ray_kinds[i]}): "
                 f"{name_a}: t={a.t[i]!r} prim={a.prim[i]}{_uv(a, i)}; "
@@ -105,6 +101,14 @@ def _uv(r, i) -> str:
     return "" if r.u is None or r.v is None else f" u={r.u[i]!r} v={r.v[i]!r}"
 
 
+def _assert_none(bad, case: Case, what) -> None:
+    """Fail naming the first ray where ``bad`` holds: ``what(i)`` says what went wrong there."""
+    bad = np.asarray(bad)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise AssertionError(f"ray {i} ({case.ray_kinds[i]}): {what(i)}\n{case.describe()}")
+
+
 def closest_hit_bit_identical(case: Case, impl=None):
     """Theorem 1. R(k) for every culling variant, F, F+cull and brute force return the same
     (t, prim, u, v) bit for bit, ties in t going to the smaller primitive id.
@@ -114,6 +118,9 @@ def closest_hit_bit_identical(case: Case, impl=None):
     bit, and never give up; its F agrees with trail's brute force as it declares: bit for bit
     ("bitwise", exactly the claim above) or by primitive away from ties within its
     t_tolerance ("prim", see :func:`_agree_with_brute`).
+
+    Optional fields (:data:`properties.reported.WHEN_MISSING`): u, v are compared where both
+    traversals report them; giving up is judged where ``exhausted`` is reported.
 
     Preconditions: none (any valid BVH, any ray; invalid rays must miss in all of them)."""
     ref = _run(case, "brute")
@@ -131,8 +138,7 @@ def closest_hit_bit_identical(case: Case, impl=None):
         r = _trace(case, impl, k=case.k, cull=cull)
         _assert_same(case, r, ref if mode == "bitwise" else full, _name(impl, case.k, cull),
                      "brute force" if mode == "bitwise" else _name(impl))
-        if r.stats.exhausted is not None:
-            assert not r.stats.exhausted.any(), f"{_name(impl, case.k, cull)} hit its iteration cap\n{case.describe()}"
+        _assert_none(P.gave_up(P.runs_of(r)), case, lambda i: f"{_name(impl, case.k, cull)} hit its iteration cap")
     return {"hits": int((ref.prim >= 0).sum())}
 
 
@@ -188,7 +194,8 @@ def fixed_interval_same_visits(case: Case, impl=None):
     the same hit as F.
 
     For an implementation: its own R(k) against its own F, for the queries it declares (hit
-    counts where both report them).
+    counts, and any-hit occlusion against the all-hits count, where ``n_hits`` is reported; u,
+    v where both report them).
 
     Preconditions: none beyond a valid BVH; judged on rays whose record did not overflow; an
     implementation that declares neither "all" nor "any" is not judged."""
@@ -199,8 +206,8 @@ def fixed_interval_same_visits(case: Case, impl=None):
     if "all" in queries:
         f = _trace(case, impl, query="all")
         r = _trace(case, impl, k=case.k, query="all")
-        if f.n_hits is not None and r.n_hits is not None:
-            np.testing.assert_array_equal(r.n_hits, f.n_hits, err_msg=f"hit counts\n{case.describe()}")
+        _assert_none(P.count_differs(P.runs_of(r), P.runs_of(f)), case,
+                     lambda i: f"{_name(impl, case.k, query='all')} counts {r.n_hits[i]} hits, F {f.n_hits[i]}")
         for i in range(len(f.t)):
             if _recorded(f, i):
                 assert _recorded(r, i) and _seq(r, i) == _seq(f, i), (
@@ -211,8 +218,10 @@ def fixed_interval_same_visits(case: Case, impl=None):
         fa = _trace(case, impl, query="any")
         ra = _trace(case, impl, k=case.k, query="any")
         _assert_same(case, ra, fa, f"any-hit R({case.k})", "any-hit F")
-        if f is not None and f.n_hits is not None:
-            np.testing.assert_array_equal(ra.prim >= 0, f.n_hits > 0, err_msg=f"any-hit occlusion\n{case.describe()}")
+        if f is not None:
+            _assert_none(P.occlusion_differs(P.runs_of(ra), P.runs_of(f)), case,
+                         lambda i: f"any-hit R({case.k}) prim {ra.prim[i]} but all-hits F counts "
+                                   f"{f.n_hits[i]} hits (occlusion)")
     return {}
 
 
@@ -222,33 +231,31 @@ def enough_stack_means_no_restart(case: Case, impl=None):
     with cull="distance" it matches F+cull the same way.
 
     For an implementation: against its own F (F+cull for "distance", if declared); restarts
-    and steps are judged where it reports them, leaves always.
+    and steps are judged where it reports them, leaves always (:mod:`properties.reported`).
 
     Precondition: judged per ray, only where k >= F's max stack use on it (for F+cull, k >=
     F+cull's max stack use; for an implementation that does not report its stack use, k >= the
-    full stack's size, depth * (N - 1))."""
+    full stack's size, depth * (N - 1): :func:`properties.reported.stack_use`)."""
     judged = 0
     refs = [("none", _trace(case, impl))]
     if "distance" in _culls(impl):
         refs.append(("distance", _trace(case, impl, cull="distance")))
+    full_size = protocol.arrays_of(case).full_stack_size
     for cull, ref in refs:
         r = _trace(case, impl, k=case.k, cull=cull)
-        if ref.stats.max_stack is not None:
-            ok = ref.stats.max_stack <= case.k
-        else:
-            ok = np.full(len(ref.t), protocol.arrays_of(case).full_stack_size <= case.k)
+        rr, fr = P.runs_of(r), P.runs_of(ref)
+        ok = P.stack_use(fr, full_size) <= case.k
         judged += int(ok.sum())
-        for i in np.flatnonzero(ok):
-            used = "?" if ref.stats.max_stack is None else ref.stats.max_stack[i]
-            where = f"ray {i} ({case.ray_kinds[i]}), {_name(impl, case.k, cull)}, F max stack {used}"
-            if r.stats.restarts is not None:
-                assert r.stats.restarts[i] == 0, f"{where}: {r.stats.restarts[i]} restarts\n{case.describe()}"
-            if r.stats.steps is not None and ref.stats.steps is not None:
-                assert r.stats.steps[i] == ref.stats.steps[i], (
-                    f"{where}: {r.stats.steps[i]} steps vs {ref.stats.steps[i]}\n{case.describe()}")
-            assert r.n_leaves[i] == ref.n_leaves[i] and _seq(r, i) == _seq(ref, i), (
-                f"{where}: leaves {list(_seq(r, i))} vs "
-                f"{list(_seq(ref, i))}\n{case.describe()}")
+
+        def where(i):
+            stack = "?" if ref.stats.max_stack is None else ref.stats.max_stack[i]
+            return f"{_name(impl, case.k, cull)}, F max stack {stack} (full stack {full_size})"
+
+        _assert_none(ok & P.restarted(rr), case, lambda i: f"{where(i)}: {r.stats.restarts[i]} restarts")
+        _assert_none(ok & P.steps_differ(rr, fr), case,
+                     lambda i: f"{where(i)}: {r.stats.steps[i]} steps vs {ref.stats.steps[i]}")
+        _assert_none(ok & P.record_differs(rr, fr), case,
+                     lambda i: f"{where(i)}: leaves {list(_seq(r, i))} vs {list(_seq(ref, i))}")
     return {"judged": judged}
 
 
@@ -261,40 +268,33 @@ def terminates_within_bound(case: Case, impl=None):
 
     For an implementation: it returns (for every culling variant it declares), and each bound
     is judged on what it reports (exhausted, max_stack, steps, restarts; the leaves it visited
-    are at most every leaf once per restart plus one).
+    are at most every leaf once per descent, once in all where it does not report restarts:
+    :mod:`properties.reported`).
 
     Preconditions: none."""
     f = _trace(case, impl)
+    fr = P.runs_of(f)
     depth = case.bvh.depth
     leaves = int((protocol.arrays_of(case).kind == protocol.LEAF).sum())
     for cull in _culls(impl):
         r = _trace(case, impl, k=case.k, cull=cull)
-        s = r.stats
+        rr, s = P.runs_of(r), r.stats
         where = _name(impl, case.k, cull)
-        if s.exhausted is not None:
-            assert not s.exhausted.any(), f"{where} did not terminate\n{case.describe()}"
-        if s.max_stack is not None:
-            assert (s.max_stack <= case.k).all(), f"{where} held more than k entries\n{case.describe()}"
-            if cull == "none" and f.stats.max_stack is not None:
-                assert (s.max_stack <= f.stats.max_stack).all(), f"{where} held more entries than F\n{case.describe()}"
-        restarts = s.restarts if s.restarts is not None else 0  # (once in all, by theorem 2)
-        bad = r.n_leaves > leaves * (restarts + 1)
-        assert not bad.any(), (f"{where}: ray {np.flatnonzero(bad)[0]} visited {r.n_leaves[bad][0]} "
-                               f"leaves, more than every one of the {leaves} once per restart"
-                               f"\n{case.describe()}")
-        if s.restarts is None or f.stats.steps is None:
-            continue
-        bound_r = f.stats.steps
-        bad = s.restarts > bound_r
-        assert not bad.any(), (f"{where}: ray {np.flatnonzero(bad)[0]} restarts {s.restarts[bad][0]} "
-                               f"times, more than F's {bound_r[bad][0]} steps\n{case.describe()}")
-        if s.steps is None:
-            continue
-        extra = 0 if cull != "parent" else f.stats.steps  # parent variant re-intersects parents
-        bound = f.stats.steps + s.restarts * depth + extra
-        bad = s.steps > bound
-        assert not bad.any(), (f"{where}: ray {np.flatnonzero(bad)[0]} took {s.steps[bad][0]} steps, "
-                               f"bound {bound[bad][0]}\n{case.describe()}")
+        _assert_none(P.gave_up(rr), case, lambda i: f"{where} did not terminate")
+        _assert_none(P.over_k(rr, case.k), case, lambda i: f"{where} held {s.max_stack[i]} > k entries")
+        if cull == "none":
+            _assert_none(P.over_full(rr, fr), case,
+                         lambda i: f"{where} held more entries than F: {s.max_stack[i]} > {f.stats.max_stack[i]}")
+        _assert_none(P.leaves_over_bound(rr, leaves), case,
+                     lambda i: f"{where} visited {r.n_leaves[i]} leaves, more than every one of the "
+                               f"{leaves} once per descent (restarts: "
+                               f"{'?' if s.restarts is None else s.restarts[i]})")
+        _assert_none(P.restarts_over_steps(rr, fr), case,
+                     lambda i: f"{where} restarts {s.restarts[i]} times, more than F's {f.stats.steps[i]} steps")
+        parent = cull == "parent"  # the parent variant re-intersects parents
+        _assert_none(P.steps_over_bound(rr, fr, depth, parent), case,
+                     lambda i: f"{where} took {s.steps[i]} steps, bound "
+                               f"{P.step_bound(rr, fr, depth, parent)[i]}")
     return {}
 
 
@@ -526,13 +526,8 @@ def hard_cases_bit_identical(case, *, intersector: str = "watertight", impl=None
         watertight = bool(getattr(impl, "watertight", False))
     kinds = [hc.KINDS[k] for k in r.kind]
     for other, name in ((full, "F"), (fcull, "F+cull")):
-        for f in ("t", "prim", "u", "v"):
-            x, y = getattr(got, f), getattr(other, f)
-            if x is None or y is None:
-                continue
-            xb = x.view(np.uint32 if x.dtype == np.float32 else np.uint64) if x.dtype.kind == "f" else x
-            yb = y.view(np.uint32 if y.dtype == np.float32 else np.uint64) if y.dtype.kind == "f" else y
-            bad = np.flatnonzero(xb != yb)
+        for f, differ in P.hit_fields_differ(P.runs_of(got), P.runs_of(other), bits=True).items():
+            bad = np.flatnonzero(differ)
             if bad.size:
                 i = int(bad[0])
                 raise AssertionError(

@@ -19,6 +19,7 @@ import pytest
 from mutants import MUTANTS
 from properties import exhaustive as X
 from properties import harness
+from properties.reported import bits_of
 from trail import intersect
 
 TINY, CI = X.BOUNDS["tiny"], X.BOUNDS["ci"]
@@ -277,7 +278,7 @@ def test_one_program_per_width_gives_the_traced_width_programs_bits():
         for f in X.Runs._fields:
             x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
             if x.dtype == np.float32:
-                x, y = X._bits(x), X._bits(y)
+                x, y = bits_of(x), bits_of(y)
             assert x.shape[0] == n and np.array_equal(x, y), (which, f)
     assert not static.restart.exhausted.any() and static.restart.restarts.any()
     with pytest.raises(ValueError, match="width=5"):

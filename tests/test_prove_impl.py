@@ -118,3 +118,26 @@ def test_workers_give_the_same_counterexamples_and_counts():
     assert [r[:4] for r in t1.rows] == [r[:4] for r in t2.rows]
     with pytest.raises(ValueError, match="workers"):
         E.prove(TINY, traversal=E.ProtocolTraversal(FAULTY), workers=0)
+
+
+def test_a_theorem_that_judges_nothing_is_not_proved(tmp_path, capsys):
+    """Width 4, depth 1: the full stack holds depth * (N - 1) = 3 entries, more than any k =
+    0 ... 2 of these bounds. Without a reported max_stack the precondition of no_restart (k >=
+    F's stack use) never holds, so it judges nothing, and the run fails instead of calling that
+    a proof; the reference, which reports max_stack, is judged and proved on the same bounds."""
+    bounds = ["--bounds", "tiny", "--min-width", "4", "--max-width", "4", "--max-depth", "1",
+              "--max-leaves", "2", "--repro-dir", str(tmp_path)]
+    rc = E.run_from_args(_args(*bounds, "--impl", "conformance:reference_0"))
+    out = capsys.readouterr().out
+    assert rc == 1 and "NOT JUDGED: theorem no_restart judged no configuration" in out, out
+    assert "PROVED" not in out
+    rc = E.run_from_args(_args(*bounds, "--impl", "properties.reference:traversal"))
+    out = capsys.readouterr().out
+    assert rc == 0 and "PROVED for every configuration within the bounds" in out, out
+
+
+def test_the_limit_ends_the_run_at_the_shape_that_reaches_it():
+    table, found = E.prove(TINY, traversal=E.ProtocolTraversal(reference.traversal), limit=20)
+    assert found == [] and table.configurations == 21  # [- leaf1] (3 configurations) ends at 21
+    with pytest.raises(ValueError, match="limit=0 must be >= 1"):
+        E.prove(TINY, traversal=E.ProtocolTraversal(reference.traversal), limit=0)

@@ -613,6 +613,14 @@ def run_campaign(*, minutes: Optional[float] = None, workers: int = 1, propertie
         raise ValueError("give minutes, max_examples or both: a campaign needs an end")
     if workers < 0:
         raise ValueError(f"workers={workers} must be >= 0 (0 runs in this process)")
+    for name, value, ok, rule in (
+            ("minutes", minutes, minutes is None or minutes > 0, "> 0"),
+            ("max_examples", max_examples, max_examples is None or max_examples >= 1, ">= 1"),
+            ("round_seconds", round_seconds, round_seconds > 0, "> 0"),
+            ("shrink_seconds", shrink_seconds, shrink_seconds is None or shrink_seconds > 0, "> 0"),
+            ("refresh", refresh, refresh > 0, "> 0")):
+        if not ok:
+            raise ValueError(f"{name}={value} must be {rule}")
     from .repro import _spec
 
     impl_spec = _spec(impl)  # ValueError when no MODULE:NAME reloads it

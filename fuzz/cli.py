@@ -2,7 +2,8 @@
 
 Wired into the ``trail`` command by :func:`add_arguments` and :func:`run_from_args`; also runs
 alone as ``python -m fuzz.cli --minutes 30 --workers 2``. Exit status: 0 when no failure was
-found, 1 when at least one was (its repro files are listed), 2 for bad arguments.
+found and every target ran, 1 when at least one failed (its repro files are listed) or a target
+ran no example, 2 for bad arguments.
 """
 
 from __future__ import annotations
@@ -16,10 +17,13 @@ from . import campaign
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``trail fuzz`` options to ``parser`` (a subcommand parser)."""
-    parser.add_argument("--minutes", type=float, default=10.0,
+    """Add the ``trail fuzz`` options to ``parser`` (a subcommand parser). A budget out of its
+    range (0 minutes, -1 workers, 0 examples ...) is a one-line usage error, exit 2."""
+    from trail.cli import number
+
+    parser.add_argument("--minutes", type=number(float, above=0), default=10.0,
                         help="wall-clock length of the campaign (default 10)")
-    parser.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)),
+    parser.add_argument("--workers", type=number(int, least=0), default=max(1, (os.cpu_count() or 2)),
                         help="worker processes (default: one per CPU; 0 runs in this process)")
     parser.add_argument("--properties", nargs="+", metavar="NAME", default=None,
                         help="theorems to fuzz (default: every one in properties.theorems.THEOREMS)")
@@ -32,16 +36,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help=f"folder for the repro files of failures (default {campaign.DEFAULT_OUT})")
     parser.add_argument("--seed", type=int, default=None,
                         help="campaign seed (default: random; printed so the run can be repeated)")
-    parser.add_argument("--round-seconds", type=float, default=60.0,
+    parser.add_argument("--round-seconds", type=number(float, above=0), default=60.0,
                         help="seconds a worker spends on one target before the next (default 60)")
-    parser.add_argument("--max-examples", type=int, default=None,
+    parser.add_argument("--max-examples", type=number(int, least=1), default=None,
                         help="stop a target after this many examples (default: no limit)")
-    parser.add_argument("--shrink-seconds", type=float, default=120.0,
+    parser.add_argument("--shrink-seconds", type=number(float, above=0), default=120.0,
                         help="cap on Hypothesis's shrinking of one failure (default 120)")
     parser.add_argument("--jax-cache", default=campaign.DEFAULT_JAX_CACHE,
                         help="persistent JAX compilation cache shared by the workers "
                              f"(default {campaign.DEFAULT_JAX_CACHE}; 'none' to disable)")
-    parser.add_argument("--refresh", type=float, default=None,
+    parser.add_argument("--refresh", type=number(float, above=0), default=None,
                         help="seconds between progress views (default 5 on a terminal, 60 otherwise)")
     parser.add_argument("--impl", default=None, metavar="MODULE:NAME",
                         help="fuzz this implementation of properties.Traversal instead of trail's own "
@@ -56,12 +60,6 @@ def run_from_args(args: argparse.Namespace) -> int:
     import random
 
     seed = args.seed if args.seed is not None else random.SystemRandom().randrange(2**31)
-    if args.minutes <= 0:
-        print(f"--minutes={args.minutes} must be > 0", file=sys.stderr)
-        return 2
-    if args.workers < 0:
-        print(f"--workers={args.workers} must be >= 0", file=sys.stderr)
-        return 2
     database = None if str(args.database).lower() == "none" else args.database
     jax_cache = None if str(args.jax_cache).lower() == "none" else os.path.abspath(args.jax_cache)
     refresh = args.refresh if args.refresh is not None else (5.0 if sys.stdout.isatty() else 60.0)
@@ -91,11 +89,17 @@ def run_from_args(args: argparse.Namespace) -> int:
     print(f"summary written to {summary}", flush=True)
     for f in result.failures:
         print(f"FAILURE {f['target']}: {f['signature']}\n  repro: {f['path']}\n  {f['message']}")
-    return 1 if result.failures else 0
+    idle = [t for t in result.targets if not result.examples.get(t)]
+    for t in idle:  # nothing checked is not a pass
+        print(f"NOT RUN {t}: no example ran in the campaign's time (give it more --minutes or "
+              f"fewer --properties/--sources)")
+    return 1 if result.failures or idle else 0
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    parser = argparse.ArgumentParser(prog="trail fuzz", description=__doc__.splitlines()[0])
+    from trail.cli import Parser
+
+    parser = Parser(prog="trail fuzz", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run_from_args(parser.parse_args(argv))
 

@@ -330,7 +330,7 @@ def capture(case, property: str, impl=None) -> Capture:
     from properties import harness, protocol
 
     if property not in REPLAYABLE:
-        raise KeyError(f"property={property!r} is not one of {sorted(REPLAYABLE)}")
+        raise ValueError(f"property={property!r} is not one of {sorted(REPLAYABLE)}")
     spec = _spec(impl)
     impl = _implementation(impl) if isinstance(impl, str) else impl
     if spec is None:
@@ -440,7 +440,7 @@ def save(case, property: str, answers, path, *, note: str = "", found_with: Opti
     from properties.theorems import REPLAYABLE
 
     if property not in REPLAYABLE:
-        raise KeyError(f"property={property!r} is not one of {sorted(REPLAYABLE)}")
+        raise ValueError(f"property={property!r} is not one of {sorted(REPLAYABLE)}")
     pairs, msg = _answers_list(answers)
     if error is None:
         error = msg
@@ -506,12 +506,29 @@ def _dumps(rec) -> str:
 
 
 def read(path) -> Record:
-    """Decode a repro file (any version up to :data:`VERSION`) into a :class:`Record`."""
+    """Decode a repro file (any version up to :data:`VERSION`) into a :class:`Record`. A file
+    that cannot be read or is not a repro file raises ValueError naming it and the problem."""
     path = pathlib.Path(path)
     try:
-        rec = json.loads(path.read_text())
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: cannot read it ({getattr(e, 'strerror', None) or e})") from e
+    try:
+        rec = json.loads(text)
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not JSON ({e})") from e
+    if not isinstance(rec, dict):
+        raise ValueError(f"{path}: not a repro file (a JSON {type(rec).__name__}, expected an object)")
+    try:
+        return _record(rec, path)
+    except KeyError as e:
+        raise ValueError(f"{path}: not a valid repro file: no field {e.args[0]!r}") from e
+    except (TypeError, AttributeError, IndexError, ValueError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ValueError(msg if msg.startswith(str(path)) else f"{path}: not a valid repro file: {msg}") from e
+
+
+def _record(rec: dict, path: pathlib.Path) -> Record:
     if rec.get("format") != FORMAT:
         raise ValueError(f"{path}: format={rec.get('format')!r}, expected {FORMAT!r}")
     version = rec.get("version")
@@ -605,8 +622,14 @@ def replay(path, impl=None) -> tuple:
 
     Returns ``(passed, report)``: ``passed`` is True when the property holds; ``report`` says
     so or gives the failure, then shows, ray by ray, the two stored answers and what the same
-    two traversals answer now, marking every ray where they differ."""
+    two traversals answer now, marking every ray where they differ. ValueError (naming the
+    file) when it cannot be read, is no repro file, or names an implementation that does not
+    load."""
+    from properties.theorems import REPLAYABLE
+
     rec = read(path)
+    if rec.property not in REPLAYABLE:
+        raise ValueError(f"{rec.path}: property={rec.property!r} is not one of {sorted(REPLAYABLE)}")
     case = rec.case
     target = rec.impl if impl is None else impl
     spec = _spec(target)

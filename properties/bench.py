@@ -1066,26 +1066,29 @@ def _kind_list(text):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The arguments of ``trail bench [MESH]`` (and ``python -m properties.bench``)."""
+    """The arguments of ``trail bench [MESH]`` (and ``python -m properties.bench``); a count
+    out of its range (0 rays, 0 repeats ...) is a one-line usage error, exit 2."""
+    from trail.cli import number
+
     parser.add_argument("mesh", nargs="?", default=None,
                         help="embedded scene name (bunny, fandisk, ...) or mesh file; default bunny")
-    parser.add_argument("--rays", type=int, default=DEFAULT_RAYS, help="rays per kind (default 2**20)")
-    parser.add_argument("--width", type=int, default=6, help="BVH width (default 6)")
+    parser.add_argument("--rays", type=number(int, least=1), default=DEFAULT_RAYS, help="rays per kind (default 2**20)")
+    parser.add_argument("--width", type=number(int, least=2, most=16), default=6, help="BVH width (default 6)")
     parser.add_argument("--ks", type=_int_list, default=DEFAULT_KS,
                         help="short-stack sizes, comma-separated (default 0,1,2,5,8)")
     parser.add_argument("--kinds", type=_kind_list, default=KINDS,
                         help="ray kinds, comma-separated (default camera,diffuse,shadow)")
-    parser.add_argument("--repeats", type=int, default=3, help="timed calls after the first (best counts)")
-    parser.add_argument("--brute-max-tris", type=int, default=DEFAULT_BRUTE_MAX_TRIS,
+    parser.add_argument("--repeats", type=number(int, least=1), default=3, help="timed calls after the first (best counts)")
+    parser.add_argument("--brute-max-tris", type=number(int, least=0), default=DEFAULT_BRUTE_MAX_TRIS,
                         help="run brute force only on meshes with at most this many triangles")
-    parser.add_argument("--brute-rays", type=int, default=DEFAULT_BRUTE_RAYS,
+    parser.add_argument("--brute-rays", type=number(int, least=1), default=DEFAULT_BRUTE_RAYS,
                         help="rays (spread evenly over the ray set) for brute force")
-    parser.add_argument("--accuracy-rays", type=int, default=DEFAULT_ACCURACY_RAYS,
+    parser.add_argument("--accuracy-rays", type=number(int, least=0), default=DEFAULT_ACCURACY_RAYS,
                         help="rays for the error metrics against the float64 reference (0: skip)")
-    parser.add_argument("--batch", type=int, default=None,
+    parser.add_argument("--batch", type=number(int, least=0), default=None,
                         help="rays per traversal call (default 0: all rays in one call, batched "
                              "inside by --lanes)")
-    parser.add_argument("--lanes", type=int, default=None,
+    parser.add_argument("--lanes", type=number(int, least=0), default=None,
                         help="rays in flight per call (default: trail's DEFAULT_LANES; 0: lockstep)")
     parser.add_argument("--no-stats", action="store_true", help="skip the untimed stats=True runs")
     parser.add_argument("--no-variants", action="store_true",
@@ -1112,7 +1115,9 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="trail bench", description=__doc__.split("\n\n")[0])
+    from trail.cli import Parser
+
+    parser = Parser(prog="trail bench", description=__doc__.split("\n\n")[0])
     add_arguments(parser)
     return run_from_args(parser.parse_args(argv))
 

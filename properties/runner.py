@@ -1,15 +1,19 @@
 """`trail check`: run every theorem for a budget and report what was covered.
 
 Each theorem is run by Hypothesis in batches until its share of the budget (``--examples N``
-examples, or ``--minutes M`` of wall time split evenly) is spent; a progress bar per theorem
+examples, or ``--minutes M`` of wall time split evenly) is spent, the regression corpus's cases
+of that theorem first (``fuzz/corpus``: every case there once found a fault); a progress bar per theorem
 shows examples, failures and coverage. The closing table gives, per theorem, the examples run,
 the distinct widths, stack sizes and tree shapes covered, and the failures. A failure is printed
 as the shrunk reproduction (tree, rays, k and both answers, pasteable into a test) and, when
-the fuzz package is present, written as a repro file. Exit status 0 only when nothing failed.
+the fuzz package is present, written as a repro file. Exit status 0 only when nothing failed;
+a property that ran no example (a budget spent before the first) counts as failed, and a
+budget below one example is a usage error (exit 2).
 
 ``--impl MODULE:NAME`` checks another implementation of :class:`properties.Traversal`
 (default: trail's own kernels); its repro files record it, and ``trail replay`` runs them
-against it. A theorem that takes no ``impl`` argument is reported as not run for it.
+against it. A theorem that takes no ``impl`` argument is reported as not stated for it (not
+run, and not a failure).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import sys
 import time
 import traceback
 
-from hypothesis import HealthCheck, Phase, given, seed, settings
+from hypothesis import HealthCheck, Phase, example, given, seed, settings
 
 from . import strategies as S
 from . import theorems as T
@@ -40,6 +44,7 @@ class Tally:
     shapes: set = dataclasses.field(default_factory=set)
     failures: list = dataclasses.field(default_factory=list)
     seconds: float = 0.0
+    stated: bool = True  # False: the theorem is not stated for the implementation checked
 
 
 def _bar(t: Tally, done: float, width: int = 24) -> str:
@@ -58,11 +63,18 @@ def takes_impl(fn) -> bool:
 def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch: int = 25,
                 start_seed: int = 0, out=None, repro_dir=None, impl=None) -> Tally:
     out = sys.stdout if out is None else out  # now, not at import (pytest swaps sys.stdout)
+    if examples is None and seconds is None:
+        raise ValueError("give examples= or seconds= (the budget of the run)")
+    if examples is not None and int(examples) < 1:
+        raise ValueError(f"examples={examples}: a property needs at least 1 example")
+    if seconds is not None and not seconds > 0:
+        raise ValueError(f"seconds={seconds} must be > 0")
     fn, kind = ALL[name]
     tally = Tally(name)
     if impl is not None:
         if not takes_impl(fn):
             out.write(f"{name:32s} not stated for other implementations (no impl argument): not run\n")
+            tally.stated = False
             return tally
         theorem = fn
         fn = lambda case: theorem(case, impl=impl)  # noqa: E731
@@ -76,6 +88,7 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
         strategy = H.closed_mesh_cases()
     else:
         strategy = S.cases() if kind == "tree" else S.mesh_cases()
+    regression = corpus_cases(name) if kind in ("tree", "closed") else []
     t0 = time.time()
     failing = {}
 
@@ -96,9 +109,12 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
         if (left is not None and left <= 0) or (seconds is not None and time.time() - t0 >= seconds):
             break
         n = batch if left is None else min(batch, left)
+        test = given(strategy)(body)
+        for case in regression if round_ == 0 else ():
+            test = example(case)(test)
         test = settings(max_examples=n, deadline=None, database=None, derandomize=False,
                         suppress_health_check=list(HealthCheck),
-                        phases=[Phase.generate, Phase.shrink])(given(strategy)(body))
+                        phases=[Phase.explicit, Phase.generate, Phase.shrink])(test)
         test = seed(start_seed * 1_000_003 + round_)(test)
         round_ += 1
         try:
@@ -120,9 +136,23 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
                 out.write(_bar(tally, done))
                 out.flush()
     tally.seconds = time.time() - t0
+    if tally.examples == 0 and not tally.failures:  # nothing checked is not a pass
+        tally.failures.append(f"{name} ran no example (the budget ended before the first one, or "
+                              "every generated case was rejected): nothing was checked")
     out.write(_bar(tally, 1.0).lstrip("\r") if not out.isatty() else _bar(tally, 1.0))
     out.write(f"  {tally.seconds:6.1f}s\n")
     return tally
+
+
+def corpus_cases(name: str) -> list:
+    """The cases of the regression corpus (``fuzz/corpus``, when the fuzz package is present)
+    whose theorem is ``name``: :func:`run_theorem` runs them first, as explicit examples, so a
+    fault that a stored case once found is found again at once, in any implementation."""
+    try:
+        from fuzz import repro
+    except ImportError:
+        return []
+    return [r.case for r in map(repro.read, repro.corpus_files()) if r.property == name]
 
 
 def _save_repro(case, name, message, repro_dir, impl=None):
@@ -148,7 +178,8 @@ def _save_repro(case, name, message, repro_dir, impl=None):
 def table(tallies) -> str:
     rows = [("property", "examples", "widths", "k values", "shapes", "failures", "seconds")]
     for t in tallies:
-        rows.append((t.name, str(t.examples), str(len(t.widths)), str(len(t.ks)), str(len(t.shapes)),
+        rows.append((t.name, str(t.examples) if t.stated else "not stated", str(len(t.widths)),
+                     str(len(t.ks)), str(len(t.shapes)),
                      str(len(t.failures)), f"{t.seconds:.0f}"))
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     line = lambda r: "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))  # noqa: E731
@@ -156,9 +187,13 @@ def table(tallies) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser):
+    from trail.cli import number
+
     budget = p.add_mutually_exclusive_group()
-    budget.add_argument("--examples", type=int, default=None, help="examples per property (default 100)")
-    budget.add_argument("--minutes", type=float, default=None, help="wall-clock budget for all properties")
+    budget.add_argument("--examples", type=number(int, least=1), default=None,
+                        help="examples per property, at least 1 (default 100)")
+    budget.add_argument("--minutes", type=number(float, above=0), default=None,
+                        help="wall-clock budget for all properties (> 0)")
     p.add_argument("--property", action="append", choices=sorted(ALL), help="run only these (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="first seed (runs are reproducible per seed)")
     p.add_argument("--repro-dir", default="fuzz/found", help="where failing cases are written")

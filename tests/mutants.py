@@ -122,3 +122,33 @@ class ReferenceWithoutTheFix(reference.Reference):
 
 
 reference_without_the_fix = ReferenceWithoutTheFix()
+
+
+# ---------------------------------------------------------------- the same fault in the C example
+
+import pathlib  # noqa: E402
+import tempfile  # noqa: E402
+
+from properties import c_abi  # noqa: E402
+
+C_FIX = "int first = (c == last && deeper) ? m - 1 : c;"
+C_FLAW = "int first = (c == last) ? m - 1 : c;  /* every N-1 read as in progress */"
+
+
+def c_source_without_the_fix(folder) -> pathlib.Path:
+    """properties/c_abi/short_stack.c with ALGORITHM.md's single-sentinel flaw put back (the
+    counter N-1 always read as "the farthest child is in progress"), written into ``folder``."""
+    text = c_abi.SOURCE.read_text()
+    assert text.count(C_FIX) == 1, f"{c_abi.SOURCE} no longer holds the fixed line {C_FIX!r}"
+    path = pathlib.Path(folder) / "short_stack_without_the_fix.c"
+    path.write_text(text.replace(C_FIX, C_FLAW))
+    return path
+
+
+class CTraversalWithoutTheFix(c_abi.CTraversal):
+    """The C-ABI example compiled from :func:`c_source_without_the_fix`, reachable as
+    ``mutants:CTraversalWithoutTheFix``."""
+
+    def __init__(self):
+        folder = tempfile.mkdtemp(prefix="trail-c-abi-mutant-")
+        super().__init__(c_abi.build(folder, source=c_source_without_the_fix(folder)))

@@ -51,17 +51,18 @@ def compiler():
     return None
 
 
-def build(folder=None) -> pathlib.Path:
-    """Compile ``short_stack.c`` into ``folder`` (default: a new temporary folder); the path of
-    the shared library. RuntimeError when no compiler exists or the compile fails."""
+def build(folder=None, source=SOURCE) -> pathlib.Path:
+    """Compile ``source`` (default ``short_stack.c``) into ``folder`` (default: a new temporary
+    folder); the path of the shared library. RuntimeError when no compiler exists or the
+    compile fails."""
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found ($CC, cc or gcc): the C-ABI example needs one")
     folder = pathlib.Path(tempfile.mkdtemp(prefix="trail-c-abi-") if folder is None else folder)
-    lib = folder / "libshortstack.so"
-    done = subprocess.run([cc, *FLAGS, str(SOURCE), "-o", str(lib), "-lm"], capture_output=True, text=True)
+    lib = folder / f"lib{pathlib.Path(source).stem}.so"
+    done = subprocess.run([cc, *FLAGS, str(source), "-o", str(lib), "-lm"], capture_output=True, text=True)
     if done.returncode != 0:
-        raise RuntimeError(f"{cc} failed on {SOURCE}:\n{done.stderr}")
+        raise RuntimeError(f"{cc} failed on {source}:\n{done.stderr}")
     return lib
 
 
@@ -90,10 +91,14 @@ class CTraversal:
 
     def trace(self, bvh, rays, *, k, cull="none", query="closest") -> Answer:
         c = np.ascontiguousarray
-        arrays = {f: c(getattr(bvh, f)) for f in ("kind", "index", "count", "lo", "hi", "tri", "prim")}
-        b = BVH(bvh.num_nodes, bvh.width, bvh.depth, _ptr(arrays["kind"], _i8), _ptr(arrays["index"], _i32),
+        held = bvh.cache.get("c_abi")  # the struct of pointers, made once per BVH
+        if held is None:
+            arrays = {f: c(getattr(bvh, f)) for f in ("kind", "index", "count", "lo", "hi", "tri", "prim")}
+            held = bvh.cache["c_abi"] = (arrays, BVH(  # the arrays live as long as the struct
+                bvh.num_nodes, bvh.width, bvh.depth, _ptr(arrays["kind"], _i8), _ptr(arrays["index"], _i32),
                 _ptr(arrays["count"], _i32), _ptr(arrays["lo"], _f32), _ptr(arrays["hi"], _f32),
-                _ptr(arrays["tri"], _f32), _ptr(arrays["prim"], _i32))
+                _ptr(arrays["tri"], _f32), _ptr(arrays["prim"], _i32)))
+        b = held[1]
         r = len(rays)
         cap = int((bvh.kind == LEAF).sum()) + 1  # a correct traversal visits each leaf once at most
         t = np.empty(r, np.float32)

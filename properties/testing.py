@@ -7,7 +7,8 @@ In a test file of your project (with trail installed)::
     test_my_traversal = theorem_tests("mypackage.bvh:MyTraversal", examples=50)
 
 ``pytest`` then runs one test per theorem (``test_my_traversal[closest_hit_bit_identical]``,
-...), each over ``examples`` generated cases (default: the Hypothesis profile's, 200 under
+...), each on the regression corpus's cases of that theorem (``fuzz/corpus``, as ``trail
+check``) and over ``examples`` generated cases (default: the Hypothesis profile's, 200 under
 ``CI=true``), with the real-mesh Embree theorem and the hard cases included unless
 ``meshes=False`` / ``hard=False``. A failure shows Hypothesis's shrunk case (tree, rays, k,
 both answers, pasteable into a test); with ``repro_dir`` it is also written as a repro file
@@ -33,6 +34,8 @@ def theorem_tests(impl, *, examples: Optional[int] = None, theorems: Optional[Se
 
     from . import theorems as T
 
+    if examples is not None and int(examples) < 1:
+        raise ValueError(f"examples={examples}: a theorem needs at least 1 example")
     names = list(theorems) if theorems is not None else (
         list(T.THEOREMS) + (list(T.MESH_THEOREMS) if meshes else []) + (list(T.HARD_THEOREMS) if hard else []))
     every = {**T.THEOREMS, **T.MESH_THEOREMS, **T.HARD_THEOREMS}
@@ -48,7 +51,7 @@ def theorem_tests(impl, *, examples: Optional[int] = None, theorems: Optional[Se
 
 
 def _check(impl, name: str, *, examples, repro_dir, max_nodes):
-    from hypothesis import HealthCheck, given, settings
+    from hypothesis import HealthCheck, example, given, settings
 
     from . import protocol, runner
     from . import strategies as S
@@ -77,7 +80,10 @@ def _check(impl, name: str, *, examples, repro_dir, max_nodes):
             raise
 
     kw = {} if examples is None else {"max_examples": examples}
-    test = settings(deadline=None, suppress_health_check=list(HealthCheck), **kw)(given(strategy)(body))
+    test = given(strategy)(body)
+    for case in runner.corpus_cases(name):  # the regression corpus first, as trail check does
+        test = example(case)(test)
+    test = settings(deadline=None, suppress_health_check=list(HealthCheck), **kw)(test)
     try:
         test()
     except AssertionError as e:

@@ -154,3 +154,14 @@ def test_every_theorem_says_what_it_judges_without_a_field():
     doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "byo-traversal.md").read_text()
     table = doc.split("<!-- when-missing-begin -->\n")[1].split("\n<!-- when-missing-end -->")[0]
     assert table == reported.when_missing_table()
+
+
+def test_the_pytest_entry_point_runs_the_corpus_first():
+    from properties.testing import theorem_tests
+
+    name = "no_leaf_twice_and_visit_sets"
+    theorem_tests("conformance:reference_0", examples=1, theorems=[name])(name)  # passes
+    with pytest.raises(AssertionError, match=r"visits a leaf twice: \(0, 0\)"):
+        theorem_tests("conformance:faulty_reference_0", examples=1, theorems=[name])(name)
+    with pytest.raises(ValueError, match="examples=0: a theorem needs at least 1 example"):
+        theorem_tests("conformance:reference_0", examples=0)

@@ -294,8 +294,9 @@ def _same(x, y):
 
 
 def _hits_differ(a, b):
-    return not all(_same(getattr(a, f), getattr(b, f)).all() for f in ("t", "prim", "u", "v")
-                   if getattr(a, f) is not None and getattr(b, f) is not None)
+    from properties import reported as P
+
+    return bool(P.hit_differs(P.runs_of(a), P.runs_of(b), bits=False).any())
 
 
 def _leaves_differ(a, b):
@@ -303,7 +304,9 @@ def _leaves_differ(a, b):
 
 
 def _counts_differ(a, b):
-    return a.n_hits is not None and b.n_hits is not None and not _same(a.n_hits, b.n_hits).all()
+    from properties import reported as P
+
+    return bool(P.count_differs(P.runs_of(a), P.runs_of(b)).any())
 
 
 def _stats_differ(a, b):

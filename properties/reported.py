@@ -9,7 +9,7 @@ reads an optional field is judged only where every traversal it compares reports
 Where one does not, the clause judges what :data:`WHEN_MISSING` says (a weaker claim, or
 nothing), never a stand-in value: a field left out is not a zero.
 
-The clauses below are the only code that reads an optional field. Each takes :class:`Runs`
+The clauses below are the only code that judges an optional field. Each takes :class:`Runs`
 (numpy arrays with any common leading shape: the rays of one case, or configurations x
 variants in the prover; they broadcast against each other) and returns a boolean mask,
 True where the clause is violated.
@@ -24,7 +24,6 @@ import numpy as np
 OPTIONAL = ("u", "v", "n_hits", "steps", "restarts", "max_stack", "exhausted")
 BIT = {f: np.uint8(1 << i) for i, f in enumerate(OPTIONAL)}
 EVERY = np.uint8(sum(int(b) for b in BIT.values()))  # every optional field reported
-HIT = ("t", "prim", "u", "v")  # what "the same hit" compares
 
 
 class Runs(NamedTuple):
@@ -88,8 +87,9 @@ def _equal(x, y, bits: bool):
 # ------------------------------------------------------------------------------ the clauses
 
 def hit_fields_differ(a: Runs, b: Runs, *, bits: bool) -> dict:
-    """Per field of :data:`HIT`, where a and b differ: t and prim always, u and v where both
-    report them. ``bits``: t, u, v compared as bits (else as values, NaN equal to NaN)."""
+    """Per field of the hit (t, prim, u, v), where a and b differ: t and prim always, u and v
+    where both report them. ``bits``: t, u, v compared as bits (else as values, NaN equal to
+    NaN)."""
     out = {"t": ~_equal(a.t, b.t, bits), "prim": np.asarray(a.prim) != np.asarray(b.prim)}
     for f in ("u", "v"):
         out[f] = ~_equal(getattr(a, f), getattr(b, f), bits) & has(a, f) & has(b, f)

@@ -10,6 +10,11 @@ and works under jit, vmap and inside the caller's own jitted code. Array shapes 
 buckets (:mod:`trail.buckets`: the BVH and the ray count are padded, the same bits), so the
 number of compiled programs grows with the log of the scene and batch sizes, not with the
 number of scenes.
+
+Every function is differentiable (``jax.grad``, ``jax.jvp``, ``jax.jacrev``, ...) in the ray
+origins, the directions and the BVH's triangle rows: t, u and v of the hit carry the
+derivative of the found triangle's intersection, with visibility held fixed
+(:mod:`trail.derivatives`).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import brute, buckets, full_stack, intersect, restart, visit
+from . import brute, buckets, derivatives, full_stack, intersect, restart, visit
 from . import lanes as lanes_
 from .bvh import BVH
 from .compressed import CompressedBVH
@@ -171,12 +176,21 @@ def _run(bvh, origins, directions, tmin, tmax, *, algorithm, k=0, cull="none",
     lanes = _check_lanes(lanes)
     # bounded compiles: a few bucket shapes of BVH and rays (trail.buckets), the same bits
     bvh = buckets.bucket(bvh)
-    (o, d, t0, t1), unpad = buckets.rays(o, d, t0, t1)
+    trace = functools.partial(_bucketed, algorithm=algorithm, k=k, cull=cull, intersector=intersector,
+                              query=query, stats=bool(stats), record=record, lanes=lanes)
+    return derivatives.hit(trace, bvh, o, d, t0, t1)  # differentiable in o, d and bvh.tri
+
+
+def _bucketed(bvh, o, d, t0, t1, *, lanes, **static):
+    """:func:`_trace` on rays padded into their bucket (concrete rays; traced ones, or any ray
+    of a traced BVH, are traced as they are: the caller's program fixes the shapes)."""
+    if buckets.is_traced(bvh):
+        unpad = lambda res: res  # noqa: E731
+    else:
+        (o, d, t0, t1), unpad = buckets.rays(o, d, t0, t1)
     if int(np.prod(o.shape[:-1])) <= lanes:
         lanes = 0  # one lockstep call either way: one compile, not two
-    return unpad(_trace(bvh, o, d, t0, t1, algorithm=algorithm, k=k, cull=cull,
-                        intersector=intersector, query=query, stats=bool(stats), record=record,
-                        lanes=lanes))
+    return unpad(_trace(bvh, o, d, t0, t1, lanes=lanes, **static))
 
 
 def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None, tmax=None,

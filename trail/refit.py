@@ -43,7 +43,10 @@ def refit(bvh: BVH, vertices, faces=None) -> BVH:
     row r becomes ``vertices[faces[prim[r]]]``); or, with ``faces=None``, ``vertices`` is a
     triangle soup [F, 3, 3] indexed by primitive id (as for ``build_from_triangles``). Every
     primitive id of the BVH must be a face. Raises ValueError naming the bad argument.
-    ``vertices`` may be a traced array (inside the caller's jit); the BVH must be concrete.
+    ``vertices`` may be a traced array (inside the caller's jit, or under ``jax.grad``); the
+    BVH must be concrete. Differentiable in ``vertices``: the triangle rows carry their
+    derivative (a gather), the boxes none (they only decide which triangle a ray finds; see
+    :mod:`trail.derivatives`).
     """
     if not isinstance(bvh, BVH):
         raise TypeError(f"bvh must be a trail.BVH, got {type(bvh).__name__}")
@@ -85,7 +88,8 @@ def _levels(bvh: BVH):
     and kept with it, and handed on to the refit result (same topology)."""
     cached = bvh.__dict__.get("_levels")
     if cached is None:
-        cached = jax.device_put(node_levels(bvh.kind, bvh.index))
+        with jax.ensure_compile_time_eval():  # a concrete array also inside the caller's jit
+            cached = jax.device_put(node_levels(bvh.kind, bvh.index))
         object.__setattr__(bvh, "_levels", cached)
     return cached
 
@@ -98,8 +102,9 @@ def _refit(lo, hi, kind, index, count, prim, level, vertices, faces, *, max_leaf
     corner = faces[jnp.where(used, prim, 0)]  # [P, 3] vertex ids
     tri = jnp.stack([vertices[corner[:, c]] for c in range(3)], axis=1)  # [P, 3, 3]
     tri = jnp.where(used[:, None, None], tri, jnp.zeros((), dt))  # padding rows stay zero
-    vlo = jnp.minimum(jnp.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])  # [P, 3] (exact)
-    vhi = jnp.maximum(jnp.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])
+    corners = jax.lax.stop_gradient(tri)  # boxes carry no derivative (trail.derivatives)
+    vlo = jnp.minimum(jnp.minimum(corners[:, 0], corners[:, 1]), corners[:, 2])  # [P, 3] (exact)
+    vhi = jnp.maximum(jnp.maximum(corners[:, 0], corners[:, 1]), corners[:, 2])
 
     # LEAF slots: the union of their triangles (rows index ... index + count - 1)
     is_leaf = kind == LEAF

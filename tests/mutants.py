@@ -122,3 +122,32 @@ class ReferenceWithoutTheFix(reference.Reference):
 
 
 reference_without_the_fix = ReferenceWithoutTheFix()
+
+
+# ---------------------------------------------------------------- a fault in the derivative rule
+
+def derivative_wrong_vertex_order():
+    """The derivative rule reads the hit triangle's vertices as (v0, v2, v1): the barycentric
+    weights of v1 and v2 are swapped (and the normal flips, which t's own formula does not see).
+    The hits are untouched; only derivatives with respect to vertices and those of u, v are
+    wrong. The jitted Jacobian is compiled afresh inside the block and again after it."""
+    from trail import derivatives
+
+    def make(orig):
+        def jacobian_one(o, d, tri, t, u, v, hit, barrier):
+            return orig(o, d, tri[jnp.array([0, 2, 1])], t, u, v, hit, barrier)
+        return jacobian_one
+
+    @contextlib.contextmanager
+    def planted():
+        derivatives.jacobian.clear_cache()
+        try:
+            with patched(derivatives, "jacobian_one", make):
+                yield
+        finally:
+            derivatives.jacobian.clear_cache()
+
+    return planted()
+
+
+DERIVATIVE_MUTANTS = {"derivative_wrong_vertex_order": derivative_wrong_vertex_order}

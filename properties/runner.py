@@ -22,10 +22,12 @@ import traceback
 
 from hypothesis import HealthCheck, Phase, given, seed, settings
 
+from . import derivatives as D
 from . import strategies as S
 from . import theorems as T
 
 ALL = {**{n: (f, "tree") for n, f in T.THEOREMS.items()},
+       **{n: (f, "tree") for n, f in D.THEOREMS.items()},
        **{n: (f, "mesh") for n, f in T.MESH_THEOREMS.items()},
        **{n: (f, "hard") for n, f in T.HARD_THEOREMS.items()},
        **{n: (f, "closed") for n, f in T.CLOSED_MESH_THEOREMS.items()}}

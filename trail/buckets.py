@@ -70,7 +70,8 @@ def bucket(bvh):
     want = shape_of(bvh)
     have = dict(nodes=bvh.num_nodes, triangles=bvh.num_triangles, depth=bvh.depth,
                 max_leaf=bvh.max_leaf)
-    out = bvh if want == have else pad(bvh, **want)
+    with jax.ensure_compile_time_eval():  # concrete arrays also when first met in a caller's jit
+        out = bvh if want == have else pad(bvh, **want)
     object.__setattr__(bvh, "_bucketed", out)  # frozen dataclass: a cache, not a field
     return out
 

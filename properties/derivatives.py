@@ -58,15 +58,13 @@ def _rays(case: Case):
     return tuple(jnp.asarray(x) for x in rays), r
 
 
-def harness_trace(case: Case, algorithm: str):
-    """``trace(bvh, o, d, tmin, tmax) -> trail.Hit`` over the harness's kernels for ``case``
-    (R(case.k) for "restart", F for "full", or "brute"), traceable: for
-    :func:`trail.derivatives.hit`."""
-    width = jnp.asarray(case.width, jnp.int32)
-    k = jnp.asarray(case.k, jnp.int32)
+def tracer(width, k, *, algorithm: str, depth: int):
+    """``trace(bvh, o, d, tmin, tmax) -> trail.Hit`` over the harness's kernels (R(k) for
+    "restart", F for "full", or "brute"; ``width`` and ``k`` int32 arrays, traced or not; the
+    BVH padded by :func:`properties.harness.bucket`, ``depth`` its depth bucket), traceable:
+    the traversal that :func:`trail.derivatives.hit` wraps."""
     cull = jnp.asarray(CULLS.index("none"), jnp.int32)
     query = jnp.asarray(visit.QUERIES.index("closest"), jnp.int32)
-    depth = harness._depth_bucket(case.bvh)
 
     def trace(bvh, o, d, tmin, tmax):
         tr = harness._run(bvh.lo, bvh.hi, bvh.kind, bvh.index, bvh.count, bvh.tri, bvh.prim,
@@ -80,6 +78,12 @@ def harness_trace(case: Case, algorithm: str):
                    u=jnp.where(miss, zero, b.u), v=jnp.where(miss, zero, b.v))
 
     return trace
+
+
+def harness_trace(case: Case, algorithm: str):
+    """:func:`tracer` for ``case`` (its width, its k, its depth bucket)."""
+    return tracer(jnp.asarray(case.width, jnp.int32), jnp.asarray(case.k, jnp.int32),
+                  algorithm=algorithm, depth=harness._depth_bucket(case.bvh))
 
 
 def _hit_fn(case: Case, algorithm: str):
@@ -118,18 +122,7 @@ def _in_program(lo, hi, kind, index, count, tri, prim, o, d, t0, t1, width, k, d
     from trail.bvh import BVH
 
     bvh = BVH(lo, hi, kind, index, count, tri, prim, width=16, depth=depth, max_leaf=16)
-    cull = jnp.asarray(CULLS.index("none"), jnp.int32)
-    query = jnp.asarray(visit.QUERIES.index("closest"), jnp.int32)
-
-    def trace(b, o, d, tmin, tmax):
-        tr = harness._run(b.lo, b.hi, b.kind, b.index, b.count, b.tri, b.prim, o, d, tmin, tmax,
-                          width, k, cull, query, algorithm=algorithm, intersector="watertight",
-                          record=harness.RECORD, depth=depth, variant=harness._VARIANT[0])
-        best = tr.query.best
-        miss = best.t == jnp.inf
-        z = jnp.zeros((), best.t.dtype)
-        return Hit(t=best.t, prim=jnp.where(miss, -1, best.prim).astype(jnp.int32),
-                   u=jnp.where(miss, z, best.u), v=jnp.where(miss, z, best.v))
+    trace = tracer(width, k, algorithm=algorithm, depth=depth)
 
     def f(o, d, tri):
         h = derivatives.hit(trace, dataclasses.replace(bvh, tri=tri), o, d, t0, t1)
@@ -585,7 +578,6 @@ def derivatives_bit_identical(case: Case, *, in_program: bool = True):
         assert i is None, (f"cotangent of triangle row {rw} (ray {ray}): trail {ref_cot[2][rw].ravel()[i]!r}, "
                            f"the formula rounded op by op {want.ravel()[i]!r}\n{case.describe()}")
     return {"rays with a derivative": int(ok[:r].sum())}
-
 
 
 class _Rows(NamedTuple):

@@ -21,6 +21,7 @@ the target, initial and final depth images into ``--png``.
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from typing import NamedTuple
 
@@ -165,26 +166,29 @@ def fit(mesh: str = "bunny", size: int = 64, steps: int = 200, angle: float = 15
             break
         pose, m, v = new, m1, v1
         if verbose:
-            print(f"step {i:4d}  loss {float(loss):.3e}  rotation error {rot:7.3f} deg  "
-                  f"translation error {tr:.4f} extents", flush=True)
+            print(f"step {i:4d}  loss {float(loss):.3e}  rotation error {rot:9.3e} deg  "
+                  f"translation error {tr:9.3e} extents", flush=True)
     step_s = fwd_s = float("nan")
     if timings:  # steady state: the step, and a forward call of the same rays (compiled first)
         forward = jax.jit(lambda pose: render(sc, pose).t)
-        step_s = _best_time(lambda: step(pose, m, v, zero, target_t))
-        fwd_s = _best_time(lambda: forward(pose))
+        step_s, fwd_s = _best_times([lambda: step(pose, m, v, zero, target_t), lambda: forward(pose)])
     if verbose:
-        print(f"final      loss {hist.loss[-1]:.3e}  rotation error {hist.rotation_error[-1]:7.3f} deg  "
-              f"translation error {hist.translation_error[-1]:.4f} extents")
+        print(f"final      loss {hist.loss[-1]:.3e}  rotation error {hist.rotation_error[-1]:9.3e} deg  "
+              f"translation error {hist.translation_error[-1]:9.3e} extents")
     return hist._replace(pose=np.asarray(pose), step_seconds=step_s, forward_seconds=fwd_s)
 
 
-def _best_time(fn, repeats: int = 5) -> float:
-    jax.block_until_ready(fn())
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+def _best_times(fns, repeats: int = 15) -> list:
+    """The best wall time of each of ``fns`` over ``repeats`` interleaved rounds (after one
+    call each): the machine may be shared, and the best time is the least disturbed."""
+    for fn in fns:
         jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - t0)
+    best = [np.inf] * len(fns)
+    for _ in range(repeats):
+        for j, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            best[j] = min(best[j], time.perf_counter() - t0)
     return best
 
 
@@ -201,6 +205,7 @@ def draw(hist: History, size: int, path: str, title: str):
     ax2.plot(hist.rotation_error, color="C1", label="rotation error (deg)")
     ax2.plot(np.asarray(hist.translation_error) * 100, color="C2",
              label="translation error (% of extent)")
+    ax2.set_yscale("log")
     ax.set_xlabel("step")
     ax.set_title("loss and pose error")
     lines = ax.get_legend_handles_labels()
@@ -221,7 +226,7 @@ def draw(hist: History, size: int, path: str, title: str):
     plt.close(fig)
 
 
-def bench(mesh: str = "bunny", size: int = 64, repeats: int = 5) -> dict:
+def bench(mesh: str = "bunny", size: int = 64, repeats: int = 15) -> dict:
     """Rays/s of closest_hit alone against jax.grad of a loss over hit.t, same rays, same run:
     with respect to the origins and directions, and to the vertices through refit."""
     sc = scene(mesh, size)
@@ -236,21 +241,32 @@ def bench(mesh: str = "bunny", size: int = 64, repeats: int = 5) -> dict:
         h = trail.closest_hit(trail.refit(bvh, vv, sc.faces), o, d)
         return jnp.sum(jnp.where(h.prim >= 0, h.t, 0.0))
 
+    from trail import buckets, derivatives
+
+    hit = trail.closest_hit(bvh, o, d)
+    rows = buckets.bucket(bvh)
+    t0, t1 = jnp.zeros(o.shape[0], jnp.float32), jnp.full(o.shape[0], jnp.inf, jnp.float32)
+
+    def loss_rule(o, d, t, prim, u, v):  # the derivative rule alone: the hits are given
+        h = derivatives.hit(lambda *_: trail.Hit(t, prim, u, v), rows, o, d, t0, t1)
+        return jnp.sum(jnp.where(h.prim >= 0, h.t, 0.0))
+
     cases = {
         "closest_hit (forward)": (jax.jit(lambda o, d: trail.closest_hit(bvh, o, d).t), (o, d)),
+        "the rule alone (grad, hits given)": (jax.jit(jax.grad(loss_rule, argnums=(0, 1))),
+                                              (o, d, hit.t, hit.prim, hit.u, hit.v)),
         "grad wrt origins, directions": (jax.jit(jax.grad(loss_rays, argnums=(0, 1))), (o, d)),
         "refit + closest_hit (forward)": (jax.jit(lambda vv: trail.closest_hit(trail.refit(bvh, vv, sc.faces), o, d).t), (v,)),
         "grad wrt vertices (through refit)": (jax.jit(jax.grad(loss_vertices)), (v,)),
     }
     n = o.shape[0]
-    out = {}
+    first = {}
     for name, (fn, args) in cases.items():
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
-        first = time.perf_counter() - t0
-        best = _best_time(lambda: fn(*args), repeats)
-        out[name] = (n / best, best, first)
-    return out
+        first[name] = time.perf_counter() - t0
+    best = _best_times([functools.partial(fn, *args) for fn, args in cases.values()], repeats)
+    return {name: (n / b, b, first[name]) for name, b in zip(cases, best)}
 
 
 def main():
@@ -269,15 +285,15 @@ def main():
     rot0, tr0 = hist.rotation_error[0], hist.translation_error[0]
     rot, tr = hist.rotation_error[-1], hist.translation_error[-1]
     print(f"\n{a.mesh}, {a.size}x{a.size} rays, true pose {a.angle:g} deg and {a.shift:g} extents: "
-          f"after {a.steps} steps rotation error {rot0:.2f} -> {rot:.4f} deg, translation error "
-          f"{tr0:.4f} -> {tr:.5f} extents, loss {hist.loss[0]:.3e} -> {hist.loss[-1]:.3e}")
+          f"after {a.steps} steps rotation error {rot0:.2f} -> {rot:.2e} deg, translation error "
+          f"{tr0:.4f} -> {tr:.2e} extents, loss {hist.loss[0]:.3e} -> {hist.loss[-1]:.3e}")
     print(f"gradient step {hist.step_seconds * 1e3:.1f} ms, forward call (refit + closest_hit) "
           f"{hist.forward_seconds * 1e3:.1f} ms: {hist.step_seconds / hist.forward_seconds:.2f}x "
           f"(jitted, steady state, {jax.devices()[0].platform})")
     if a.png:
         draw(hist, a.size, a.png,
              f"trail.closest_hit + trail.refit, jax.grad: {a.mesh}, {a.size}x{a.size} depth, "
-             f"true pose {a.angle:g}° / {a.shift:g} extent; final error {rot:.3f}° / {tr * 100:.3f}% "
+             f"true pose {a.angle:g}° / {a.shift:g} extent; final error {rot:.1e}° / {tr:.1e} extent "
              f"after {a.steps} Adam steps")
         print(f"wrote {a.png}")
     if a.bench:

@@ -72,7 +72,7 @@ def test_public_derivatives_are_the_formula_rounded_op_by_op():
     the same bits in both and the same as the formula evaluated with every operation rounded on
     its own (no FMA contraction); the gradient reaches the vertices through refit (the reference
     cotangents of the hit triangles' rows, summed per vertex), and vertices of triangles no ray
-    hits get exactly zero."""
+    hits get exactly zero. And the use that docs/derivatives.md shows runs and is right."""
     v, f = trail.load("bunny")
     bvh = trail.build(v, f, width=6)
     n = 2048  # more than the default lanes: the pool path
@@ -122,3 +122,27 @@ def test_public_derivatives_are_the_formula_rounded_op_by_op():
     assert np.all(cot_v[~touched] == 0) and np.all(np.isfinite(cot_v))
     scale = np.abs(expect).max()
     np.testing.assert_allclose(cot_v, expect, rtol=1e-5, atol=1e-6 * scale)
+    _check_the_use_in_the_docs(bvh, v, f, o, d)  # here: the same compiled traversal
+
+
+
+def _check_the_use_in_the_docs(bvh, v, f, origins, directions):
+    """docs/derivatives.md's snippet, run as it is: its gradient is 2 (t - target) dt/do per hit
+    (dt/do = -n / (n . d), the formula's first row) and zero for misses."""
+    import pathlib
+
+    doc = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "derivatives.md").read_text()
+    snippet = doc.split("```python\n")[1].split("```")[0]
+    target = np.float32(0.8) * np.ones(len(origins), np.float32)
+    space = {"trail": trail, "jax": jax, "jnp": jnp, "bvh": bvh, "origins": origins,
+             "directions": directions, "target": target}
+    exec(snippet, space)
+    h = trail.closest_hit(bvh, origins, directions)
+    hit = np.asarray(h.prim) >= 0
+    tri = np.asarray(v, np.float64)[f[np.where(hit, np.asarray(h.prim), 0)]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    dt_do = -n / np.sum(n * directions, axis=-1, keepdims=True)
+    want = np.where(hit[:, None], 2 * (np.asarray(h.t, np.float64) - target)[:, None] * dt_do, 0)
+    got = np.asarray(space["grad_o"])
+    assert np.all(got[~hit] == 0) and hit.sum() > 400
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * np.abs(want).max())

@@ -58,13 +58,14 @@ def _rays(case: Case):
     return tuple(jnp.asarray(x) for x in rays), r
 
 
-def tracer(width, k, *, algorithm: str, depth: int):
+def tracer(width, k, *, algorithm: str, depth: int, query: str = "closest"):
     """``trace(bvh, o, d, tmin, tmax) -> trail.Hit`` over the harness's kernels (R(k) for
     "restart", F for "full", or "brute"; ``width`` and ``k`` int32 arrays, traced or not; the
-    BVH padded by :func:`properties.harness.bucket`, ``depth`` its depth bucket), traceable:
-    the traversal that :func:`trail.derivatives.hit` wraps."""
+    BVH padded by :func:`properties.harness.bucket`, ``depth`` its depth bucket; ``query``
+    "closest", "any" or "all", the hit each reports), traceable: the traversal that
+    :func:`trail.derivatives.hit` wraps."""
     cull = jnp.asarray(CULLS.index("none"), jnp.int32)
-    query = jnp.asarray(visit.QUERIES.index("closest"), jnp.int32)
+    query = jnp.asarray(visit.QUERIES.index(query), jnp.int32)
 
     def trace(bvh, o, d, tmin, tmax):
         tr = harness._run(bvh.lo, bvh.hi, bvh.kind, bvh.index, bvh.count, bvh.tri, bvh.prim,
@@ -80,17 +81,17 @@ def tracer(width, k, *, algorithm: str, depth: int):
     return trace
 
 
-def harness_trace(case: Case, algorithm: str):
+def harness_trace(case: Case, algorithm: str, query: str = "closest"):
     """:func:`tracer` for ``case`` (its width, its k, its depth bucket)."""
     return tracer(jnp.asarray(case.width, jnp.int32), jnp.asarray(case.k, jnp.int32),
-                  algorithm=algorithm, depth=harness._depth_bucket(case.bvh))
+                  algorithm=algorithm, depth=harness._depth_bucket(case.bvh), query=query)
 
 
-def _hit_fn(case: Case, algorithm: str):
+def _hit_fn(case: Case, algorithm: str, query: str = "closest"):
     """(o, d, tri) -> (t, u, v) of ``algorithm`` on the case's padded BVH, differentiable."""
     padded = _padded(case)
     (_, _, t0, t1), _ = _rays(case)
-    trace = harness_trace(case, algorithm)
+    trace = harness_trace(case, algorithm, query)
 
     def f(o, d, tri):
         h = derivatives.hit(trace, dataclasses.replace(padded, tri=tri), o, d, t0, t1)
@@ -99,17 +100,17 @@ def _hit_fn(case: Case, algorithm: str):
     return f
 
 
-def derivatives_of(case: Case, algorithm: str, do, dd, dtri, ct):
+def derivatives_of(case: Case, algorithm: str, do, dd, dtri, ct, query: str = "closest"):
     """Forward tangents (t, u, v) [R] for tangents ``do``, ``dd`` [R, 3], ``dtri`` [P, 3, 3], and
     reverse cotangents (o, d, tri) for cotangents ``ct`` (three [R]), eagerly (the rule's own
     compiled programs), plus the hit's (t, prim, u, v): all numpy."""
     (o, d, t0, t1), r = _rays(case)
     padded = _padded(case)
-    f = _hit_fn(case, algorithm)
+    f = _hit_fn(case, algorithm, query)
     (t, u, v), tan = jax.jvp(f, (o, d, padded.tri), (do, dd, dtri))
     _, pull = jax.vjp(f, o, d, padded.tri)
     cot = pull(ct)
-    prim = np.asarray(harness_trace(case, algorithm)(padded, o, d, t0, t1).prim)
+    prim = np.asarray(harness_trace(case, algorithm, query)(padded, o, d, t0, t1).prim)
     return (tuple(np.asarray(x) for x in tan), tuple(np.asarray(x) for x in cot),
             (np.asarray(t), prim, np.asarray(u), np.asarray(v)))
 
@@ -516,33 +517,11 @@ def _first_difference(a, b, *, signed_zeros: bool = True):
     return None if diff.size == 0 else int(diff[0])
 
 
-def derivatives_bit_identical(case: Case, *, in_program: bool = True):
-    """R(k), F and brute force give the same derivative bits: forward tangents of (t, u, v) and
-    reverse cotangents of origins, directions and triangle rows, for random tangents and
-    cotangents; eagerly (the rule's own compiled programs) and, with ``in_program``, inside one
-    compiled program per traversal (as in a user's jitted training step). And every one equals
-    the formula with each operation rounded on its own (:func:`reference_jacobian`,
-    :func:`reference_tangent`, :func:`reference_cotangent`): no program contracts a product
-    into an FMA. (Triangle-row cotangents are compared with the reference on rows that one ray
-    hits; rows hit by several rays sum in the scatter's order, compared across traversals.)
-
-    Preconditions: none (misses and invalid rays are compared too, as zeros)."""
-    do, dd, dtri, ct = _random_tangents(case, seed=case.k * 7919 + len(case.origins))
-    got = {}
-    for alg in ALGORITHMS:
-        tan, cot, hit = derivatives_of(case, alg, do, dd, dtri, ct)
-        got[alg] = (tan, cot)
-        if in_program:
-            got[f"{alg} in one program"] = derivatives_in_program(case, alg, do, dd, dtri, ct)
-    ref_name = "restart"
-    ref_tan, ref_cot = got[ref_name]
-    for name, (tan, cot) in got.items():
-        for label, a, b in ([(f"d{q}", x, y) for q, x, y in zip(FIELDS, tan, ref_tan)]
-                            + [(f"cotangent of {g}", x, y) for g, x, y in zip(("origins", "directions", "triangle rows"), cot, ref_cot)]):
-            i = _first_difference(a, b)
-            assert i is None, (f"{label}: {name} and R({case.k}) differ at element {i}: "
-                               f"{np.asarray(a).ravel()[i]!r} vs {np.asarray(b).ravel()[i]!r}\n{case.describe()}")
-    # the reference: the formula, every operation rounded on its own
+def _check_reference(case: Case, hit, tan, cot, tangents, name: str):
+    """``tan``/``cot`` (the derivatives of ``hit``, the reported (t, prim, u, v)) are the formula
+    rounded op by op at that hit; returns which rays have a derivative."""
+    do, dd, dtri, ct = tangents
+    ref_tan, ref_cot = tan, cot
     r = len(case.origins)
     t, prim, u, v = hit
     (o, d, _, _), _ = _rays(case)
@@ -562,11 +541,11 @@ def derivatives_bit_identical(case: Case, *, in_program: bool = True):
     want_cot = reference_cotangent(jac, ok, cts)
     for q in range(3):
         i = _first_difference(ref_tan[q][:r], want_tan[q][:r])
-        assert i is None, (f"d{FIELDS[q]} of ray {i}: trail {ref_tan[q][i]!r}, the formula rounded "
+        assert i is None, (f"{name}: d{FIELDS[q]} of ray {i}: trail {ref_tan[q][i]!r}, the formula rounded "
                            f"op by op {want_tan[q][i]!r}\n{case.describe()}")
-    for gi, name in ((0, "origins"), (1, "directions")):
+    for gi, label in ((0, "origins"), (1, "directions")):
         i = _first_difference(ref_cot[gi][:r], want_cot[gi][:r])
-        assert i is None, (f"cotangent of {name}, ray {i // 3}: trail {ref_cot[gi][:r].ravel()[i]!r}, "
+        assert i is None, (f"{name}: cotangent of {label}, ray {i // 3}: trail {ref_cot[gi][:r].ravel()[i]!r}, "
                            f"the formula rounded op by op {want_cot[gi][:r].ravel()[i]!r}\n{case.describe()}")
     live = ok.copy()
     live[r:] = False  # padding rays
@@ -575,9 +554,43 @@ def derivatives_bit_identical(case: Case, *, in_program: bool = True):
         ray = int(np.flatnonzero(live & (rows == rw))[0])
         want = np.stack([want_cot[2 + j][ray] for j in range(3)])
         i = _first_difference(ref_cot[2][rw], want, signed_zeros=False)
-        assert i is None, (f"cotangent of triangle row {rw} (ray {ray}): trail {ref_cot[2][rw].ravel()[i]!r}, "
+        assert i is None, (f"{name}: cotangent of triangle row {rw} (ray {ray}): trail {ref_cot[2][rw].ravel()[i]!r}, "
                            f"the formula rounded op by op {want.ravel()[i]!r}\n{case.describe()}")
-    return {"rays with a derivative": int(ok[:r].sum())}
+    return ok
+
+
+def derivatives_bit_identical(case: Case, *, in_program: bool = True):
+    """R(k), F and brute force give the same derivative bits: forward tangents of (t, u, v) and
+    reverse cotangents of origins, directions and triangle rows, for random tangents and
+    cotangents; eagerly (the rule's own compiled programs) and, with ``in_program``, inside one
+    compiled program per traversal (as in a user's jitted training step). And every one equals
+    the formula with each operation rounded on its own (:func:`reference_jacobian`,
+    :func:`reference_tangent`, :func:`reference_cotangent`): no program contracts a product
+    into an FMA. So are the derivatives of R(k)'s any-hit and all-hits queries, at the hit each
+    reports. (Triangle-row cotangents are compared with the reference on rows that one ray
+    hits; rows hit by several rays sum in the scatter's order, compared across traversals.)
+
+    Preconditions: none (misses and invalid rays are compared too, as zeros)."""
+    do, dd, dtri, ct = _random_tangents(case, seed=case.k * 7919 + len(case.origins))
+    got, hits = {}, {}
+    for alg in ALGORITHMS:
+        tan, cot, hits[alg] = derivatives_of(case, alg, do, dd, dtri, ct)
+        got[alg] = (tan, cot)
+        if in_program:
+            got[f"{alg} in one program"] = derivatives_in_program(case, alg, do, dd, dtri, ct)
+    ref_name = "restart"
+    ref_tan, ref_cot = got[ref_name]
+    for name, (tan, cot) in got.items():
+        for label, a, b in ([(f"d{q}", x, y) for q, x, y in zip(FIELDS, tan, ref_tan)]
+                            + [(f"cotangent of {g}", x, y) for g, x, y in zip(("origins", "directions", "triangle rows"), cot, ref_cot)]):
+            i = _first_difference(a, b)
+            assert i is None, (f"{label}: {name} and R({case.k}) differ at element {i}: "
+                               f"{np.asarray(a).ravel()[i]!r} vs {np.asarray(b).ravel()[i]!r}\n{case.describe()}")
+    ok = _check_reference(case, hits[ref_name], ref_tan, ref_cot, (do, dd, dtri, ct), "closest")
+    for query in ("any", "all"):  # the derivative of the hit each query reports (R(k), k traced)
+        tan, cot, h = derivatives_of(case, "restart", do, dd, dtri, ct, query)
+        _check_reference(case, h, tan, cot, (do, dd, dtri, ct), f"{query}-hit R({case.k})")
+    return {"rays with a derivative": int(ok[:len(case.origins)].sum())}
 
 
 class _Rows(NamedTuple):

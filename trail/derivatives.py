@@ -23,7 +23,8 @@ hit it; a near-grazing one has large, finite derivatives (they grow as 1 / |n . 
 
 What gets a zero tangent: misses and invalid rays (t = inf), ``prim``, ``stats``, ``record``,
 ``n_hits`` (``float0``: they are integers), and a hit on a triangle of zero area (n = 0, where
-the hit point has no derivative) or whose derivative overflows the float range. Never NaN: the
+the hit point has no derivative), one where n . d rounds to zero, or one whose derivative
+overflows the float range. Never NaN: the
 formula is evaluated on a safe stand-in triangle for every ray that has no derivative, and the
 result is selected away (the "where trick"), so no NaN or inf exists even in a branch that is
 not taken, which reverse mode would otherwise multiply by zero into NaN.
@@ -38,8 +39,9 @@ as a primitive JAX knows to be linear). It transposes to itself, so in the rever
 products of coefficients with cotangents, then their sums) no product is fused into a
 following add either.
 
-First order only is exact here; higher orders go through the same rule (the coefficients'
-own derivative is that of the same formula without the rounding barrier).
+Higher orders (``jax.hessian``) differentiate the same formula: the coefficients' own
+derivative is taken without the rounding barrier (which has none); only first derivatives
+carry the bit-for-bit guarantee.
 """
 
 from __future__ import annotations

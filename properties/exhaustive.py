@@ -130,6 +130,7 @@ import numpy as np
 
 from properties import reported as P
 from properties.reported import Runs
+from trail.api import COMPILER_OPTIONS
 from trail import full_stack, intersect, restart
 from trail.bvh import BVH, LEAF as K_LEAF, NODE as K_NODE, MAX_WIDTH, MIN_WIDTH
 
@@ -743,7 +744,8 @@ def _to_numpy(res, n) -> Results:
     return Results(runs(brute, True), runs(full), runs(restart))
 
 
-@functools.partial(jax.jit, static_argnames=("ks", "bucket", "label", "static_width"))
+@functools.partial(jax.jit, static_argnames=("ks", "bucket", "label", "static_width"),
+                   compiler_options=COMPILER_OPTIONS)
 def _program(lo, hi, kind, index, count, tri, prim, width, *, ks, bucket, label, static_width=False):
     """``label`` only names the compile (a planted fault compiles under its own, see
     properties.harness.compiled_as). ``static_width``: every tree is ``bucket.width`` wide, and

@@ -348,6 +348,19 @@ def cases(draw, *, width=None, k=None, max_nodes: Optional[int] = None,
                 origins=o, directions=d, tmin=t0, tmax=t1, ray_kinds=rk, bvh=bvh)
 
 
+def one_layout(bvh: "trail.BVH", *, nodes: int = 32, triangles: int = 64, depth: int = 8,
+               max_leaf: int = 4) -> "trail.BVH":
+    """A generated case's BVH padded into one layout per width (the same tree, the same bits:
+    :func:`trail.bvh.pad`), so that the public traversals, which compile per width and bucket,
+    compile once for every generated tree of a width (cases with ``max_nodes <= 24``,
+    ``max_depth <= 8`` and the default ``max_leaf`` fit; larger ones get the next buckets)."""
+    from trail.bvh import next_bucket, pad
+
+    return pad(bvh, nodes=max(nodes, next_bucket(bvh.num_nodes)),
+               triangles=max(triangles, next_bucket(bvh.num_triangles)),
+               depth=max(depth, bvh.depth), max_leaf=max(max_leaf, bvh.max_leaf))
+
+
 MESHES = ("bunny", "fandisk", "torus", "box", "featuretype")
 
 

@@ -1,5 +1,11 @@
 """The suite has teeth: every deliberately wrong traversal in tests/mutants.py is caught by at
-least one theorem within a bounded number of generated examples."""
+least one theorem, on the regression corpus's cases of that theorem (``fuzz/corpus``, run first
+as ``trail check`` runs them) or within a bounded number of generated examples.
+
+The single-sentinel flaw of ALGORITHM.md shows in few random trees: a derandomized search met it
+after 57, 654 or more than 200 examples of ``no_leaf_twice_and_visit_sets`` depending on the
+Hypothesis version and the code around it, so its minimized case is kept in the corpus, which
+is what makes the catch independent of the sequence."""
 
 from __future__ import annotations
 
@@ -12,7 +18,7 @@ from hypothesis import Phase, given, settings
 from mutants import MUTANTS
 from properties import strategies as S
 from properties import theorems as T
-from properties import harness
+from properties import harness, runner
 
 BUDGET = 200  # examples per theorem before a mutant counts as surviving
 ORDER = ("closest_hit_bit_identical", "no_leaf_twice_and_visit_sets", "terminates_within_bound",
@@ -26,9 +32,20 @@ FIRST = {"no_last_child_bit": "no_leaf_twice_and_visit_sets",
 
 
 def hunt(mutant: str):
-    """(theorem, examples until the first failure) for the first theorem that catches it."""
+    """(theorem, examples until the first failure) for the first theorem that catches it: its
+    corpus cases first, then generated ones (examples counts both)."""
     first = FIRST.get(mutant, ORDER[0])
     for name in (first,) + tuple(n for n in ORDER if n != first):
+        corpus = runner.corpus_cases(name)
+        for i, case in enumerate(corpus):
+            with harness.compiled_as(mutant), MUTANTS[mutant]():
+                try:
+                    T.THEOREMS[name](case)
+                    continue
+                except AssertionError:
+                    pass
+            T.THEOREMS[name](case)  # control: the real traversal passes the case that caught it
+            return name, i + 1
         seen = [0]
         check = _checker(name, seen, BUDGET)
         caught = False
@@ -40,7 +57,7 @@ def hunt(mutant: str):
         if caught:
             # control: the real traversal passes the very examples that caught the mutant
             _checker(name, [0], seen[0])()
-            return name, seen[0]
+            return name, len(corpus) + seen[0]
     return None, None
 
 
@@ -62,4 +79,5 @@ def test_mutant_is_caught(mutant):
     if report:
         with open(report, "a") as f:
             f.write(json.dumps({"mutant": mutant, "theorem": theorem, "examples": examples}) + "\n")
-    assert theorem is not None, f"mutant {mutant} survived {BUDGET} examples of every theorem"
+    assert theorem is not None, (f"mutant {mutant} survived the corpus and {BUDGET} generated "
+                                 "examples of every theorem")

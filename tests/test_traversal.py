@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 import trail
+from hypothesis import given, settings
 from trail import scene
-from properties import rays
+from properties import harness, rays, strategies
 from trail.bvh import next_bucket, pad
 
 WIDTHS = (2, 4, 6, 16)  # 3 ... 16 at random: the property suite
@@ -165,20 +166,56 @@ POOL_CALLS = {
 
 @pytest.mark.parametrize("call", sorted(POOL_CALLS))
 def test_persistent_lanes_give_the_same_bits_and_counts_as_lockstep(call):
-    """trail.lanes.run_pool (lanes refilled as rays finish) against vmap in lockstep (lanes=0):
-    the same step function, so every output must be equal: hits, n_hits, per-ray stats and visit
+    """trail.lanes.run_pool (lanes refilled as rays finish; 256 lanes, so the leaf lanes are
+    tested in batches of 32) against vmap in lockstep (lanes=0, every call's 1024 rays): the
+    same step function, so every output must be equal: hits, n_hits, per-ray stats and visit
     records. Invalid rays (done before their first step) are mixed in."""
     o, d = ray_set("bunny")
     o = o.copy()
     o[::97] = np.nan
     bvh = bvh_of("bunny", 4)
     fn = POOL_CALLS[call]
-    a, b = fn(bvh, o, d, lanes=0), fn(bvh, o, d, lanes=48)
+    a, b = fn(bvh, o, d, lanes=0), fn(bvh, o, d, lanes=256)
     assert_same_hit(a, b, f"{call}: pool vs lockstep")
     for x, y in zip(jax.tree_util.tree_leaves((a.stats, a.record, a.n_hits)),
                     jax.tree_util.tree_leaves((b.stats, b.record, b.n_hits))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert int(np.asarray(a.stats.steps)[::97].max()) == 0
+
+
+@settings(max_examples=8, deadline=None)
+@given(case=strategies.cases(width=2, k=1, max_nodes=24, max_depth=8, max_rays=12)
+       | strategies.cases(width=6, k=5, max_nodes=24, max_depth=8, max_rays=12))
+def test_property_per_slot_pool_equals_compact_rows(case):
+    """Property: the two layouts of the one step, on any generated tree and rays, give the same
+    bits, counts and visit records: the public traversal (static width and k: the BVH read one
+    value per slot, the short stack a tuple of slots, persistent lanes with the leaf lanes in
+    batches; 256 lanes over the case's rays repeated) and the harness's (width and k traced: the
+    compact rows and array stacks, one ray per vmapped lane). Preconditions: none (invalid rays
+    included)."""
+    r = len(case.origins)
+    reps = 1024 // r + 1
+    o, d, t0, t1 = (np.tile(x, (reps,) + (1,) * (x.ndim - 1))[:1024 // r * r] for x in
+                    (case.origins, case.directions, case.tmin, case.tmax))
+    reps = len(o) // r
+    got = trail.closest_hit(strategies.one_layout(case.bvh), o, d, stack_size=case.k, tmin=t0,
+                            tmax=t1, stats=True, record=harness.RECORD, lanes=256)
+    want = harness.trace(case.bvh, case.origins, case.directions, algorithm="restart", k=case.k,
+                         tmin=case.tmin, tmax=case.tmax)
+    for field in ("t", "prim", "u", "v"):
+        x = np.asarray(getattr(got, field)).reshape(reps, r)
+        y = np.asarray(getattr(want, field))
+        assert x.dtype == y.dtype, field
+        for copy in x:  # every copy of the rays, wherever the pool ran it
+            np.testing.assert_array_equal(copy.view(np.uint8), y.view(np.uint8), err_msg=field)
+    for name in ("steps", "leaves", "prim_tests", "restarts", "max_stack", "iterations", "exhausted"):
+        x = np.asarray(getattr(got.stats, name)).reshape(reps, r)
+        for copy in x:
+            np.testing.assert_array_equal(copy, np.asarray(getattr(want.stats, name)), err_msg=name)
+    for copy in np.asarray(got.record.leaves).reshape(reps, r, -1):
+        np.testing.assert_array_equal(copy, want.leaves)
+    for copy in np.asarray(got.record.n).reshape(reps, r):
+        np.testing.assert_array_equal(copy, want.n_leaves)
 
 
 def test_embree_agrees_on_camera_rays():

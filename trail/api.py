@@ -36,12 +36,12 @@ from .restart import CULLS, MAX_STACK
 from .visit import ALL, ANY, CLOSEST, QUERIES, Record, Stats
 
 
-DEFAULT_LANES = 1024
+DEFAULT_LANES = 4096
 """Rays in flight per call on a CPU (``lanes=None``): a call over more rays runs them through this
 many persistent lanes (:func:`trail.lanes.run_pool`); ``lanes=0`` runs all rays of a call in
-lockstep. Results are the same bits either way. 1024 is the best of 256/1024/4096 for bunny,
-width 6 on a 2-core CPU (``python scripts/lanes_sweep.py``: 193k, 269k, 240k rays/s; 66k in
-lockstep batches of 4096)."""
+lockstep. Results are the same bits either way. 4096 is the best of 1024/2048/4096/8192 for
+bunny, width 6, R(5) on one core of the development VM (``python scripts/lanes_sweep.py``;
+docs/performance.md)."""
 ACCELERATOR_LANES = 1 << 17
 """The same on a GPU or TPU, where a lane is a thread and more of them hide memory latency."""
 
@@ -119,8 +119,28 @@ def _check_record(record):
     return int(record)
 
 
+def _cpu_has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(line.startswith("flags") and " avx512f" in line for line in f)
+    except OSError:
+        return False
+
+
+COMPILER_OPTIONS = {"xla_cpu_copy_insertion_use_region_analysis": True}
+"""XLA options of the public traversal's programs (and the property harness's), for these programs
+alone: the process's other programs keep XLA's defaults. On a CPU with AVX-512,
+``xla_cpu_prefer_vector_width=512`` too. Measured on bunny R(5) (``python scripts/compiler_options.py``):
+1.21-1.28x the rays per CPU-second of the defaults, the same bits (tests/test_traversal.py holds
+them to the defaults' bits), and a shorter first compile; ``xla_cpu_use_fusion_emitters=False``
+was 0.5x. Inside a caller's own jit the caller's program (and options) hold."""
+if _cpu_has_avx512():  # DebugOptions fields: other backends accept and ignore them
+    COMPILER_OPTIONS["xla_cpu_prefer_vector_width"] = 512
+
+
 @functools.partial(jax.jit, static_argnames=("algorithm", "k", "cull", "intersector", "query",
-                                             "stats", "record", "lanes"))
+                                             "stats", "record", "lanes"),
+                   compiler_options=COMPILER_OPTIONS)
 def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, stats, record, lanes):
     lead = o.shape[:-1]
     flat = [x.reshape(-1, 3) for x in (o, d)] + [x.reshape(-1) for x in (tmin, tmax)]

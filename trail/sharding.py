@@ -18,7 +18,7 @@ import functools
 import jax
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from . import buckets
+from . import api, buckets
 
 
 def shard_rays(traversal, mesh: jax.sharding.Mesh, axis: str | None = None):
@@ -62,6 +62,6 @@ def shard_rays(traversal, mesh: jax.sharding.Mesh, axis: str | None = None):
         # no hit) and becomes per-device; each shard is independent, nothing is reduced
         specs = (P(), rays, rays, {k: rays for k in per_ray})
         return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=rays,
-                                     check_vma=False))
+                                     check_vma=False), compiler_options=api.COMPILER_OPTIONS)
 
     return wrapped

@@ -22,8 +22,10 @@ Rounding is named where it is handled:
   finite wherever the inside test says hit (:func:`hit_distance`), so the inside test's
   watertightness is never lost to the distance;
 - an edge function that comes out exactly zero is recomputed with its sign exact, in float32
-  without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products),
-  so a ray through a shared edge or vertex is decided consistently by all triangles around it;
+  without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products);
+  one that is exactly zero then (the ray meets the edge's line) gets the sign of a tie rule
+  (:func:`edge_sign`), the same for every triangle around the edge, so a ray through a shared
+  edge or vertex is accepted by exactly one triangle around it (docs/watertightness.md);
 - a hit at t = -0.0 is reported as +0.0, so ties at t = 0 (rays starting on a surface) give the
   same bits whatever order a traversal meets the tied triangles in.
 """
@@ -271,6 +273,47 @@ def _axis(x, k):
     return jnp.where(k == 0, x[..., 0], jnp.where(k == 1, x[..., 1], x[..., 2]))
 
 
+def edge_sign(E, ax, ay, bx, by):
+    """The sign the watertight inside test gives the directed sheared edge a -> b: +1 or -1,
+    or 0 for a degenerate edge (a == b). Elementwise over arrays of one shape.
+
+    ``E``: the edge function ``ax * by - ay * bx`` with its exact sign (E(0) below, as
+    :func:`_edge` computes it and the exact fallback corrects it); ``ax, ay, bx, by``: the
+    edge's sheared end points (the ray pierces the sheared plane at the origin).
+
+    Where E != 0 the answer is sign(E). Where E == 0 (the ray meets the edge's line) it is the
+    sign the edge function takes at the point p = (eps, eps^2) for eps -> 0+ (Simulation of
+    Simplicity, Edelsbrunner and Muecke 1990; a top-left rule): E(p) = (a - p) x (b - p)
+    = E(0) + (b - a) x p = (bx - ax) eps^2 - (by - ay) eps, so -1 if ay < by, +1 if ay > by,
+    and for a horizontal edge (ay == by) the sign of bx - ax. The coordinates are compared
+    directly (a difference could round to 0). The answer depends on the edge's end points and
+    their order only, so it flips with the edge's direction (edge_sign(-E, b, a) =
+    -edge_sign(E, a, b)) and is the same for every triangle, facing and vertex rotation; every
+    triangle decides for the same moved ray, which passes through the interior of exactly one
+    triangle of a fan. For a == b the edge function is 0 at every point: the triangle then has
+    det = 0 (its projection has no interior) and is not hit."""
+    tie = jnp.where(ay < by, -1, jnp.where(ay > by, 1,
+                    jnp.where(bx > ax, 1, jnp.where(bx < ax, -1, 0))))
+    return jnp.where(E > 0, 1, jnp.where(E < 0, -1, tie)).astype(jnp.int8)
+
+
+def inside_once(U, V, W, x, y):
+    """The watertight inside test with the tie rule: whether all three edge signs of
+    :func:`edge_sign` agree (and none is 0). U, V, W [K] with exact signs (U = C x B,
+    V = A x C, W = B x A, as :func:`triangles_watertight` computes them); x, y [K, 3]: the
+    sheared vertices A, B, C."""
+    A, B, C = 0, 1, 2
+    sU = edge_sign(U, x[:, C], y[:, C], x[:, B], y[:, B])
+    sV = edge_sign(V, x[:, A], y[:, A], x[:, C], y[:, C])
+    sW = edge_sign(W, x[:, B], y[:, B], x[:, A], y[:, A])
+    return (sU == sV) & (sV == sW) & (sU != 0)
+
+
+def _inside(U, V, W):
+    """The inside test where no edge function is zero (then :func:`inside_once`'s answer)."""
+    return ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
+
+
 def triangles_watertight(ray: Ray, tri):
     """Watertight ray-triangle test (Woop, Benthin, Wald, JCGT 2013) against tri [K, 3, 3].
 
@@ -287,9 +330,17 @@ def triangles_watertight(ray: Ray, tri):
     (rounding is monotone, and flushing to zero gives zero, not a wrong sign), so after the
     fallback every sign is exact: the inside test is that of the sheared float vertices in exact
     arithmetic. Two triangles sharing an edge compute its edge function from the same two sheared
-    vertices with opposite signs (or both zero), so the sheared mesh has no cracks, and a ray
-    exactly through a shared edge or vertex hits every triangle around it whose edge functions
-    vanish there (double hits, never a miss)."""
+    vertices with opposite signs (or both zero), so the sheared mesh has no cracks.
+
+    An edge function that is still zero (the ray meets the edge's line exactly) takes the sign
+    :func:`edge_sign` gives it, a function of the edge's two sheared endpoints alone: the sign
+    at a point infinitesimally off the ray's pierce point, the same point for every triangle.
+    So a ray exactly through a shared edge hits exactly one of its two triangles, and one
+    through a shared vertex exactly one triangle of the fan around it, for both facings and
+    every rotation of the vertices (docs/watertightness.md states what is guaranteed where).
+    Only the inside decision uses those signs: U, V, W, hence det, the barycentrics (0 on an
+    edge) and t, are the exact values. The tie work runs only where an edge function is
+    exactly zero (the exact fallback's branch); elsewhere the inside test is unchanged."""
     dt = tri.dtype
     rel = tri - ray.org  # [K, 3 vertices, 3 axes]
     az_ = _axis(rel, ray.kz)
@@ -305,19 +356,25 @@ def triangles_watertight(ray: Ray, tri):
         a64 = ax_.astype(jnp.float64)
         b64 = ay_.astype(jnp.float64)
         z64 = z.astype(jnp.uint64)
-        U = jnp.where(zero, _edge(a64[:, C], b64[:, C], a64[:, B], b64[:, B], z64).astype(dt), U)
-        V = jnp.where(zero, _edge(a64[:, A], b64[:, A], a64[:, C], b64[:, C], z64).astype(dt), V)
-        W = jnp.where(zero, _edge(a64[:, B], b64[:, B], a64[:, A], b64[:, A], z64).astype(dt), W)
+        E64 = (_edge(a64[:, C], b64[:, C], a64[:, B], b64[:, B], z64),
+               _edge(a64[:, A], b64[:, A], a64[:, C], b64[:, C], z64),
+               _edge(a64[:, B], b64[:, B], a64[:, A], b64[:, A], z64))
+        inside = jnp.where(zero, inside_once(*E64, ax_, ay_), _inside(U, V, W))
+        U, V, W = (jnp.where(zero, E.astype(dt), E32) for E, E32 in zip(E64, (U, V, W)))
     else:
         # only the rays (lanes) with an exactly zero edge function pay for the exact fallback
+        # and the tie rule
         def exact(ax_, ay_, z, U, V, W):
             Ue, Ve, We = edges_exact(ax_, ay_, z)
-            return tuple(jnp.where(E == 0, Ex, E) for E, Ex in ((U, Ue), (V, Ve), (W, We)))
+            U, V, W = (jnp.where(E == 0, Ex, E) for E, Ex in ((U, Ue), (V, Ve), (W, We)))
+            return U, V, W, inside_once(U, V, W, ax_, ay_)
+
+        def plain(ax_, ay_, z, U, V, W):
+            return U, V, W, _inside(U, V, W)
 
         need = jnp.any((U == 0) | (V == 0) | (W == 0))
-        U, V, W = lanes.only_where(exact, lambda *a: a[3:], need, ax_, ay_, z, U, V, W,
-                                   fractions=())  # a pool-level cond: none, or every lane
-    inside = ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
+        U, V, W, inside = lanes.only_where(exact, plain, need, ax_, ay_, z, U, V, W,
+                                           fractions=())  # a pool-level cond: none, or every lane
     det = U + V + W
     rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
     depth = rounded(ray.sz * az_, z)  # [K, 3] vertex depths z_i = (v_i - o)_kz / d_kz

@@ -52,6 +52,12 @@ function                                               returns
                                                        cancel (empty: a closed 2-chain)
 ``tjunction_rays(v, tjunctions, n, seed=, origins=)``  Rays [n]: from inside at T-junction
                                                        vertices, split edges, just past them
+``fan(center, rim)``                                   float64 [m, 3, 3]: the closed triangle
+                                                       fan around a vertex
+``conformance_square(cells, pixels, seed=)``           ConformanceSquare: the unit square cut
+                                                       into cells x cells cells of two
+                                                       triangles, vertices at random depths,
+                                                       and rays through pixel centres
 =====================================================  ==========================================
 
 :data:`TRANSFORMS` names the placements the stability figures use: ``identity``, ``offset-1e5``
@@ -958,3 +964,80 @@ def tjunction_rays(vertices, tjunctions, n: int, *, seed: int, origins, dtype=np
     sel = lambda x, y, z: np.where((fam == 0)[:, None], x, np.where((fam == 1)[:, None], y, z))  # noqa: E731
     names = np.array([KIND["tjunction-vertex"], KIND["split-edge"], KIND["tjunction-near"]], np.int8)
     return _rays(sel(ov, oe, on), sel(dv, de, dn), names[fam], pick[:, 2], dtype=dtype)
+
+
+# ------------------------------------------------------------------------------ fans and grids
+
+def fan(center, rim):
+    """The closed fan around ``center`` [3]: triangles (center, rim[i], rim[i + 1 mod m]) for
+    rim [m, 3], m >= 3, as float64 [m, 3, 3], consistently oriented (triangle i and i + 1 share
+    the edge center - rim[i + 1], used in opposite directions). ``tri[:, ::-1]`` is the other
+    facing, ``np.roll(tri, r, axis=1)`` a rotation of every triangle's vertices. Whether the
+    fan covers a neighbourhood of ``center`` seen along a ray (a vertex inside a surface) or
+    folds over (a silhouette vertex) is up to ``rim``."""
+    c = np.asarray(center, np.float64).reshape(3)
+    r = np.asarray(rim, np.float64)
+    if r.ndim != 2 or r.shape[1] != 3 or len(r) < 3:
+        raise ValueError(f"rim must have shape [m, 3] with m >= 3, got {r.shape}")
+    return np.stack([np.broadcast_to(c, r.shape), r, np.roll(r, -1, axis=0)], axis=1)
+
+
+class ConformanceSquare(NamedTuple):
+    """A heightfield over the unit square and rays along +z through it (see
+    :func:`conformance_square`). Every ray crosses the surface exactly once."""
+
+    vertices: np.ndarray  # float64 [(cells + 1)^2, 3], float32 values
+    faces: np.ndarray  # int64 [2 cells^2, 3]
+    origins: np.ndarray  # float64 [pixels^2 + rest, 3], z = 0
+    directions: np.ndarray  # float64 [.., 3], (0, 0, 1)
+    kind: np.ndarray  # int8 [..]: 0 pixel centre, 1 grid vertex, 2 edge midpoint
+    on_diagonal: np.ndarray  # bool [..]: exactly on a cell's diagonal
+
+
+SQUARE_RAYS = ("pixel", "vertex", "edge")
+"""The ray kinds of :class:`ConformanceSquare`, indexed by its ``kind``."""
+
+
+def conformance_square(cells: int, pixels: int, *, seed: int) -> ConformanceSquare:
+    """The single-hit conformance scene after the Vulkan CTS watertightness tests: the unit
+    square cut into ``cells`` x ``cells`` cells, each split into two triangles along a diagonal
+    drawn at random per cell, every vertex at a random depth z in [1, 2] (a float32 value; the
+    grid coordinates k / cells are exact in float32 for cells a power of two, else rounded once),
+    faces wound counter-clockwise seen from +z; rays from z = 0 along +z through the centres
+    of ``pixels`` x ``pixels`` pixels (kind 0; where ``pixels`` is a multiple of ``cells`` many
+    lie exactly on a cell's diagonal, ``on_diagonal``), then through every interior grid vertex
+    (kind 1) and the midpoint of every interior grid edge (kind 2). Every ray crosses the
+    heightfield exactly once. Deterministic given the arguments."""
+    cells, pixels = _count("cells", cells), _count("pixels", pixels)
+    if cells < 1 or pixels < 1:
+        raise ValueError(f"cells={cells} and pixels={pixels} must be >= 1")
+    rng = np.random.default_rng(seed)
+    g = as_dtype(np.arange(cells + 1) / cells)
+    x, y = np.meshgrid(g, g, indexing="ij")
+    z = as_dtype(rng.uniform(1, 2, x.shape))
+    v = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    vid = np.arange((cells + 1) ** 2).reshape(cells + 1, cells + 1)
+    i, j = (a.reshape(-1) for a in np.meshgrid(np.arange(cells), np.arange(cells), indexing="ij"))
+    p00, p10, p11, p01 = vid[i, j], vid[i + 1, j], vid[i + 1, j + 1], vid[i, j + 1]
+    main = rng.random(len(i)) < 0.5  # diagonal p00-p11, else p10-p01
+    faces = np.concatenate([np.where(main[:, None], np.stack([p00, p10, p11], 1), np.stack([p00, p10, p01], 1)),
+                            np.where(main[:, None], np.stack([p00, p11, p01], 1), np.stack([p10, p11, p01], 1))])
+    c = as_dtype((np.arange(pixels) + 0.5) / pixels)
+    px, py = (a.reshape(-1) for a in np.meshgrid(c, c, indexing="ij"))
+    inner = g[1:-1]
+    vx, vy = (a.reshape(-1) for a in np.meshgrid(inner, inner, indexing="ij"))
+    mid = as_dtype((g[:-1] + g[1:]) / 2)
+    ex = np.concatenate([np.repeat(mid, len(inner)), np.tile(inner, len(mid))])
+    ey = np.concatenate([np.tile(inner, len(mid)), np.repeat(mid, len(inner))])
+    ox, oy = np.concatenate([px, vx, ex]), np.concatenate([py, vy, ey])
+    kind = np.repeat(np.arange(3, dtype=np.int8), [len(px), len(vx), len(ex)])
+    # a point on the diagonal of its cell (float64: exact for these float32 values)
+    ci = np.clip(np.searchsorted(g, ox, side="right") - 1, 0, cells - 1)
+    cj = np.clip(np.searchsorted(g, oy, side="right") - 1, 0, cells - 1)
+    m = main.reshape(cells, cells)[ci, cj]
+    a, b = np.where(m, vid[ci, cj], vid[ci + 1, cj]), np.where(m, vid[ci + 1, cj + 1], vid[ci, cj + 1])
+    ux, uy = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1]
+    on_diag = ux * (oy - v[a, 1]) - uy * (ox - v[a, 0]) == 0
+    o = np.stack([ox, oy, np.zeros_like(ox)], axis=1)
+    d = np.broadcast_to(np.array([0.0, 0.0, 1.0]), o.shape).copy()
+    return ConformanceSquare(v, faces.astype(np.int64), o, d, kind, on_diag & (kind == 0))

@@ -546,7 +546,49 @@ def hard_cases_bit_identical(case, *, intersector: str = "watertight", impl=None
     return {"rays": len(r), "inside": int(inside.sum())}
 
 
-HARD_THEOREMS = {"hard_cases_bit_identical": hard_cases_bit_identical}
+PARITY_KINDS = INSIDE_KINDS + ("face-point", "face-vertex", "face-edge")
+"""The hard-case rays :func:`hard_cases_all_hits_parity` judges: from inside (random, at
+vertices, at edge midpoints) and at points, vertices and edges of axis-aligned faces (from
+inside or outside). Not judged: axis-parallel rays (their origins lie in face planes), in-plane
+and grazing rays (a ray in a triangle's plane has no well-conditioned hit distance: whether that
+triangle's hit counts before or after the origin is not decided by the inside test), rays from
+the surface and invalid ones."""
+
+
+def hard_cases_all_hits_parity(case, *, intersector: str = "watertight"):
+    """Exactly once (issue 23) on the hard cases: on a closed embedded mesh in a hard placement
+    (offset 1e5, scale 1e-6 or 1e6, float32 vertices), every ray of :data:`PARITY_KINDS` whose
+    origin is off the surface (see :func:`all_hits_parity`: the winding number within 1e-6 of an
+    integer, at least 1e-3 diagonals from the surface; 1e-3 is what the placements' quantisation
+    allows, as for :func:`properties.hard_cases.interior_points`) has an all-hits count over
+    [0, inf) of its winding number's parity, for F and R(k) (the watertight test): a ray through
+    a vertex or an edge midpoint crosses the surface there once, from inside and from outside,
+    at silhouette vertices and edges too (where the count is even).
+
+    Preconditions: those stated; not judged for other rays. ``intersector`` "moller-trumbore"
+    (not exactly once) lets the property show that it can fail."""
+    from . import hard_cases as hc
+
+    r = case.rays
+    kinds = [hc.KINDS[k] for k in r.kind]
+    v, f = case.hard.vertices, case.hard.faces  # closed by vertex id, as the sheared surface is
+    judged, w = _off_surface_rays((v, f, hc.edge_balance(f)[0].size == 0), r.origins, r.directions,
+                                  r.tmin, r.tmax, margin=1e-3, inside=False)
+    judged &= np.isin(np.asarray(kinds), PARITY_KINDS)
+    if not judged.any():
+        return {"judged": 0}
+    o, d = r.origins.astype(np.float32), r.directions.astype(np.float32)
+    args = dict(padded=case.padded, width=case.width, tmin=r.tmin.astype(np.float32),
+                tmax=r.tmax.astype(np.float32), query="all", intersector=intersector)
+    counts = {"all-hits F": harness.trace(case.bvh, o, d, algorithm="full", **args).n_hits,
+              f"all-hits R({case.k})": harness.trace(case.bvh, o, d, algorithm="restart", k=case.k,
+                                                     **args).n_hits}
+    _assert_parity(counts, judged, w, case.mesh, case.describe, kinds)
+    return {"judged": int(judged.sum())}
+
+
+HARD_THEOREMS = {"hard_cases_bit_identical": hard_cases_bit_identical,
+                 "hard_cases_all_hits_parity": hard_cases_all_hits_parity}
 
 
 # ---- Watertight at every scale (issue 14) ---------------------------------------------------
@@ -564,6 +606,32 @@ def _closed_mesh(triangles):
     v, f = np.unique(tri, axis=0, return_inverse=True)
     f = f.reshape(-1, 3).astype(np.int64)
     return v, f, hc.edge_balance(f)[0].size == 0
+
+
+def _off_surface_rays(mesh, origins, directions, tmin, tmax, *, margin: float, inside: bool):
+    """(judged bool [R], winding numbers float64 [R]) for rays against ``mesh`` = (vertices
+    float64 [V, 3], faces [F, 3], closed: whether the faces form a closed 2-chain): judged where
+    the mesh is closed, the ray is valid (finite, non-zero direction) with tmin <= 0 and
+    tmax = +inf, its origin's winding number (float64) is within 1e-6 of an integer (non-zero
+    with ``inside``) and the origin is at least ``margin`` bounding-box diagonals from the
+    surface. Nothing is judged on an open mesh."""
+    from . import hard_cases as hc
+
+    n = len(origins)
+    v, f, closed = mesh
+    if not closed or n == 0:
+        return np.zeros(n, bool), np.zeros(n)
+    o = np.asarray(origins, np.float64)
+    d = np.asarray(directions, np.float64)
+    diag = float(np.linalg.norm(np.ptp(v, axis=0)))
+    valid = (np.isfinite(o).all(1) & np.isfinite(d).all(1) & (d != 0).any(1)
+             & (np.asarray(tmin) <= 0) & (np.asarray(tmax) == np.inf))
+    w = np.where(valid, hc.winding_numbers(v, f, np.where(valid[:, None], o, 0.0)), 0.0)
+    judged = valid & (np.abs(w - np.round(w)) < 1e-6) & ((np.round(w) != 0) | (not inside))
+    if judged.any():
+        far = hc.surface_distance(v, f, o[judged], within=margin * diag) >= margin * diag
+        judged[np.flatnonzero(judged)[~far]] = False
+    return judged, w
 
 
 def rays_from_inside_hit(case: Case, *, margin: float = INSIDE_MARGIN,
@@ -589,21 +657,8 @@ def rays_from_inside_hit(case: Case, *, margin: float = INSIDE_MARGIN,
 
     ``intersector`` "moller-trumbore" (not watertight) lets the property show that it can fail.
     """
-    from . import hard_cases as hc
-
-    v, f, closed = _closed_mesh(case.triangles)
-    if not closed or len(case.origins) == 0:
-        return {"judged": 0}
-    o = np.asarray(case.origins, np.float64)
-    d = np.asarray(case.directions, np.float64)
-    diag = float(np.linalg.norm(np.ptp(v, axis=0)))
-    valid = (np.isfinite(o).all(1) & np.isfinite(d).all(1) & (d != 0).any(1)
-             & (np.asarray(case.tmin) <= 0) & (np.asarray(case.tmax) == np.inf))
-    w = np.where(valid, hc.winding_numbers(v, f, np.where(valid[:, None], o, 0.0)), 0.0)
-    judged = valid & (np.abs(w - np.round(w)) < 1e-6) & (np.round(w) != 0)
-    if judged.any():
-        far = hc.surface_distance(v, f, o[judged], within=margin * diag) >= margin * diag
-        judged[np.flatnonzero(judged)[~far]] = False
+    judged, w = _off_surface_rays(_closed_mesh(case.triangles), case.origins, case.directions,
+                                  case.tmin, case.tmax, margin=margin, inside=True)
     if not judged.any():
         return {"judged": 0}
     runs = [("brute force", "brute", {}), ("F", "full", {}), ("F+cull", "full", dict(cull="distance"))]
@@ -621,7 +676,56 @@ def rays_from_inside_hit(case: Case, *, margin: float = INSIDE_MARGIN,
     return {"judged": int(judged.sum())}
 
 
-CLOSED_MESH_THEOREMS = {"rays_from_inside_hit": rays_from_inside_hit}
+# ---- Exactly once (issue 23) -------------------------------------------------------------
+
+
+def _assert_parity(counts, judged, w, where, describe, kinds):
+    """Every judged ray's hit count (``counts``: name -> int [R]) has the parity of its origin's
+    winding number ``w`` [R]; ``where``: the mesh, for the message."""
+    for name, n in counts.items():
+        bad = np.flatnonzero(judged & ((n % 2) != (np.round(w).astype(np.int64) % 2)))
+        if bad.size:
+            i = int(bad[0])
+            raise AssertionError(
+                f"{name} counts {int(n[i])} hits on ray {i} ({kinds[i]}) from a point of winding "
+                f"number {w[i]:.6f} of {where}: the parity is wrong ({bad.size} of "
+                f"{int(judged.sum())} judged rays), a crossing counted twice or not at all"
+                f"\n{describe()}")
+
+
+def all_hits_parity(case: Case, *, margin: float = INSIDE_MARGIN, intersector: str = "watertight"):
+    """Exactly once (issue 23), on closed meshes. The all-hits count over [0, inf) of every
+    judged ray (F and R(k), the watertight test) has the parity of the number of times the ray
+    crosses the surface: odd from inside, even from outside (the winding number's parity),
+    whatever the mesh's T-junctions, overlaps, duplicates and zero-area triangles. It holds
+    because the watertight test decides each triangle exactly for the sheared float vertices
+    (every vertex sheared once, so the sheared surface is closed too) and breaks every tie at a
+    shared edge or vertex the same way for every triangle (:func:`trail.intersect.edge_sign`):
+    the count is that of one generic ray, which crosses a closed surface a number of times of
+    the winding number's parity. A crossing counted twice (both triangles of an edge accepting
+    the ray) makes it even; a missed one too.
+
+    Preconditions, per ray, as :func:`rays_from_inside_hit` states them (a closed 2-chain, the
+    origin's winding number within 1e-6 of an integer, here zero included, and at least
+    ``margin`` diagonals from the surface, a valid ray over [tmin <= 0, +inf)); the rays of
+    :func:`properties.hard_case_strategies.closed_mesh_cases` are aimed at vertices, edge
+    midpoints, T-junction vertices and split edges, none lies in a face's plane (where the hit
+    distance itself is ill-conditioned, see :func:`hard_cases_all_hits_parity`). Within
+    :func:`trail.intersect.edges_exact`'s exact range (the placements of
+    :data:`properties.hard_cases.PLACEMENTS` are inside it).
+
+    ``intersector`` "moller-trumbore" (not exactly once) lets the property show that it can fail."""
+    judged, w = _off_surface_rays(_closed_mesh(case.triangles), case.origins, case.directions,
+                                  case.tmin, case.tmax, margin=margin, inside=False)
+    if not judged.any():
+        return {"judged": 0}
+    counts = {f"all-hits {name}": _run(case, algorithm, query="all", intersector=intersector, **kw).n_hits
+              for name, algorithm, kw in (("F", "full", {}), (f"R({case.k})", "restart", dict(k=case.k)))}
+    _assert_parity(counts, judged, w, case.geometry, case.describe, case.ray_kinds)
+    return {"judged": int(judged.sum())}
+
+
+CLOSED_MESH_THEOREMS = {"rays_from_inside_hit": rays_from_inside_hit, "all_hits_parity": all_hits_parity}
 """Theorems on closed meshes (cases: :func:`properties.hard_case_strategies.closed_mesh_cases`)."""
 
 REPLAYABLE = {**THEOREMS, **CLOSED_MESH_THEOREMS}

@@ -1,4 +1,5 @@
-"""A deep crack hunt (issue 14): rays from strictly inside closed meshes, at every placement, must hit.
+"""A deep crack hunt (issues 14, 23): rays from strictly inside closed meshes, at every placement, must
+hit, and cross the surface an odd number of times.
 
     nice -n 10 timeout 14400 python scripts/crack_hunt.py                   # 10^7 rays
     python scripts/crack_hunt.py --rays 200000 --cad 2 --placements identity,offset-1e4
@@ -25,7 +26,12 @@ Methods: trail's :func:`trail.closest_hit` (R(k), k = ``--stack-size``, watertig
 width ``--width``), and Embree 4 called directly through embreex as a user would
 (``EmbreeScene(robust=True)``, ``TriangleMesh``, ``scene.run(origins, directions)``: primID -1 is a
 miss). A miss is a ray with no hit. Embree's own ``verify`` tool fails its watertight test above
-20 misses per million. Timings are wall-clock per method (the machine may be shared).
+20 misses per million. A **double hit** (trail only) is a ray whose :func:`trail.all_hits` count
+over [0, inf) (R(k), the same BVH) is even and not 0: a ray from inside crosses a closed surface
+an odd number of times (its winding number's parity, T-junction slivers, overlaps and duplicates
+included), so an even count means a crossing was counted twice (both triangles of a shared edge,
+several of a fan) or one was missed beside another. Timings are wall-clock per method (the
+machine may be shared; trail's includes the all-hits pass).
 
 Writes ``--out`` (JSON, every count and timing; the table beside it as .md) and prints the table.
 """
@@ -110,12 +116,14 @@ class Trail:
         return pad(b, nodes=next_bucket(b.num_nodes, minimum=256),
                    triangles=next_bucket(b.num_triangles, minimum=256))
 
-    def prims(self, bvh, o, d):
+    def trace(self, bvh, o, d):
+        """(closest-hit prim int32 [n], all-hits count over [0, inf) int32 [n])."""
         import jax
         import trail
 
         n, batch = len(o), self.args.batch
         out = np.empty(n, np.int32)
+        count = np.empty(n, np.int32)
         for s in range(0, n, batch):
             oo, dd = o[s:s + batch], d[s:s + batch]
             m = len(oo)
@@ -124,7 +132,9 @@ class Trail:
                 dd = np.concatenate([dd, np.broadcast_to(dd[:1], (batch - m, 3))])
             h = trail.closest_hit(bvh, oo, dd, stack_size=self.args.stack_size)
             out[s:s + m] = np.asarray(jax.block_until_ready(h.prim))[:m]
-        return out
+            a = trail.all_hits(bvh, oo, dd, stack_size=self.args.stack_size)
+            count[s:s + m] = np.asarray(jax.block_until_ready(a.n_hits))[:m]
+        return out, count
 
 
 def embree_prims(v32, f32, o, d):
@@ -168,27 +178,30 @@ def hunt(args) -> dict:
         d = r.directions.astype(np.float32)
         bvh = tr.build(v, mesh.faces)
         t0 = time.perf_counter()
-        got = tr.prims(bvh, o, d)
+        got, count = tr.trace(bvh, o, d)
+        double = (count % 2 == 0) & (count > 0)
         row["trail_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         emb = embree_prims(v.astype(np.float32), mesh.faces.astype(np.int32), o, d)
         row["embree_s"] = time.perf_counter() - t0
         kinds = sorted(set(int(k) for k in r.kind))
         row.update(rays=len(r), trail_misses=int((got < 0).sum()), embree_misses=int((emb < 0).sum()),
+                   trail_double=int(double.sum()), all_hits_misses=int((count == 0).sum()),
                    by_kind={hc.KINDS[k]: dict(rays=int((r.kind == k).sum()),
                                               trail=int(((got < 0) & (r.kind == k)).sum()),
+                                              trail_double=int((double & (r.kind == k)).sum()),
                                               embree=int(((emb < 0) & (r.kind == k)).sum()))
                             for k in kinds})
-        bad = np.flatnonzero(got < 0)
-        if bad.size:  # keep the first few for a repro
-            row["trail_missed"] = [dict(kind=hc.KINDS[r.kind[i]],
-                                        origin=[float(x).hex() for x in o[i]],
-                                        direction=[float(x).hex() for x in d[i]])
-                                   for i in bad[:8]]
+        for key, bad in (("trail_missed", np.flatnonzero(got < 0)), ("trail_doubled", np.flatnonzero(double))):
+            if bad.size:  # keep the first few for a repro
+                row[key] = [dict(kind=hc.KINDS[r.kind[i]], hits=int(count[i]),
+                                 origin=[float(x).hex() for x in o[i]],
+                                 direction=[float(x).hex() for x in d[i]])
+                            for i in bad[:8]]
         rows.append(row)
         print(f"{mesh.name:12s} {placement:11s} {len(r):8d} rays: trail {row['trail_misses']:5d} "
-              f"embree {row['embree_misses']:5d} misses ({row['trail_s']:.1f} s, "
-              f"{row['embree_s']:.2f} s)", flush=True)
+              f"embree {row['embree_misses']:5d} misses, trail {row['trail_double']:5d} double hits "
+              f"({row['trail_s']:.1f} s, {row['embree_s']:.2f} s)", flush=True)
     return dict(args=vars(args), rows=rows)
 
 
@@ -198,16 +211,17 @@ def pm(count, total):
 
 def markdown(res) -> str:
     rows = [r for r in res["rows"] if r.get("rays")]
-    lines = ["| mesh | placement | rays | trail misses | trail /M | Embree misses | Embree /M |",
-             "|---|---|---:|---:|---:|---:|---:|"]
+    lines = ["| mesh | placement | rays | trail misses | trail /M | trail double hits | Embree misses | Embree /M |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['placement']} | {r['rays']:,} | {r['trail_misses']} | "
-                     f"{pm(r['trail_misses'], r['rays']):.1f} | {r['embree_misses']} | "
-                     f"{pm(r['embree_misses'], r['rays']):.1f} |")
+                     f"{pm(r['trail_misses'], r['rays']):.1f} | {r.get('trail_double', '-')} | "
+                     f"{r['embree_misses']} | {pm(r['embree_misses'], r['rays']):.1f} |")
     n = sum(r["rays"] for r in rows)
     tm = sum(r["trail_misses"] for r in rows)
+    td = sum(r.get("trail_double", 0) for r in rows)
     em = sum(r["embree_misses"] for r in rows)
-    lines.append(f"| **all** | | **{n:,}** | **{tm}** | **{pm(tm, n):.2f}** | **{em}** | "
+    lines.append(f"| **all** | | **{n:,}** | **{tm}** | **{pm(tm, n):.2f}** | **{td}** | **{em}** | "
                  f"**{pm(em, n):.1f}** |")
     skipped = [r for r in res["rows"] if not r.get("rays")]
     if skipped:
@@ -225,33 +239,35 @@ def markdown(res) -> str:
 
 def pivot(res) -> str:
     """The table as mesh x placement: each cell "trail / Embree" miss counts of that cell's rays
-    (the same number in every cell: the header says how many), "-" where the placement left no
-    interior point; the last columns give each mesh's totals per million."""
+    (the same number in every cell: the header says how many), then trail's double hits after
+    a "+", "-" where the placement left no interior point; the last columns give each mesh's
+    totals per million."""
     rows = res["rows"]
     meshes = list(dict.fromkeys(r["mesh"] for r in rows))
     places = list(dict.fromkeys(r["placement"] for r in rows))
     cell = {(r["mesh"], r["placement"]): r for r in rows}
-    head = ("| mesh (triangles) | " + " | ".join(places) + " | rays | trail /M | Embree /M |")
-    lines = [head, "|---|" + "---:|" * (len(places) + 3)]
-    n_all = t_all = e_all = 0
+    head = ("| mesh (triangles) | " + " | ".join(places) + " | rays | trail /M | double /M | Embree /M |")
+    lines = [head, "|---|" + "---:|" * (len(places) + 4)]
+    n_all = t_all = e_all = d_all = 0
     for m in meshes:
         got = [cell.get((m, p)) for p in places]
         ok = [g for g in got if g and g.get("rays")]
         n = sum(g["rays"] for g in ok)
         t = sum(g["trail_misses"] for g in ok)
         e = sum(g["embree_misses"] for g in ok)
-        n_all, t_all, e_all = n_all + n, t_all + t, e_all + e
-        cells = [f"{g['trail_misses']} / {g['embree_misses']}" if g and g.get("rays") else "-"
-                 for g in got]
+        dd = sum(g.get("trail_double", 0) for g in ok)
+        n_all, t_all, e_all, d_all = n_all + n, t_all + t, e_all + e, d_all + dd
+        cells = [f"{g['trail_misses']} / {g['embree_misses']} + {g.get('trail_double', '-')}"
+                 if g and g.get("rays") else "-" for g in got]
         lines.append(f"| {m} ({got[0]['triangles']:,}) | " + " | ".join(cells)
-                     + f" | {n:,} | {pm(t, n):.1f} | {pm(e, n):.1f} |")
+                     + f" | {n:,} | {pm(t, n):.1f} | {pm(dd, n):.1f} | {pm(e, n):.1f} |")
     lines.append(f"| **all** | " + " | ".join("" for _ in places)
                  + f" | **{n_all:,}** | **{pm(t_all, n_all):.2f}** ({t_all}) | "
-                 f"**{pm(e_all, n_all):.1f}** ({e_all}) |")
+                 f"**{pm(d_all, n_all):.2f}** ({d_all}) | **{pm(e_all, n_all):.1f}** ({e_all}) |")
     lines.append("")
     sizes = sorted({r["rays"] for r in rows if r.get("rays")})
-    lines.append("Cells: trail misses / Embree misses, of " + " or ".join(f"{x:,}" for x in sizes)
-                 + " rays each.")
+    lines.append("Cells: trail misses / Embree misses + trail double hits, of "
+                 + " or ".join(f"{x:,}" for x in sizes) + " rays each.")
     return "\n".join(lines)
 
 
@@ -288,7 +304,7 @@ def main(argv=None) -> int:
     table = pivot(res) + "\n\n" + markdown(res)
     out.with_suffix(".md").write_text(table + "\n")
     print(table)
-    total = sum(r.get("trail_misses", 0) for r in res["rows"])
+    total = sum(r.get("trail_misses", 0) + r.get("trail_double", 0) for r in res["rows"])
     return 1 if total else 0
 
 

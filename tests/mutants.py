@@ -122,3 +122,75 @@ class ReferenceWithoutTheFix(reference.Reference):
 
 
 reference_without_the_fix = ReferenceWithoutTheFix()
+
+
+# ---------------------------------------------------------------- faults in the tie rule (issue 23)
+
+def _tie_fault(tie):
+    """intersect.inside_once with the sign of an exactly zero edge function taken from
+    ``tie(E, ax, ay, bx, by, edge, facing)`` (edge: 0, 1, 2 for U, V, W; facing: +-1, the sign
+    of det) instead of :func:`trail.intersect.edge_sign`."""
+    def make(orig):
+        def inside_once(U, V, W, x, y):
+            A, B, C = 0, 1, 2
+            facing = jnp.where(U + V + W < 0, -1, 1).astype(jnp.int8)
+            signs = []
+            for i, (E, a, b) in enumerate(((U, C, B), (V, A, C), (W, B, A))):
+                ends = (x[:, a], y[:, a], x[:, b], y[:, b])
+                signs.append(jnp.where(E == 0, tie(E, *ends, i, facing).astype(jnp.int8),
+                                       intersect.edge_sign(E, *ends)))
+            return (signs[0] == signs[1]) & (signs[1] == signs[2]) & (signs[0] != 0)
+        return inside_once
+    return patched(intersect, "inside_once", make)
+
+
+def tie_flips_with_facing():
+    """The tie rule read after normalising the winding: a back-facing triangle's edges are
+    reversed for the inside test, but the tie is taken from the stored edge direction, so the
+    two facings decide for opposite moved rays (a silhouette vertex or edge, where a front and
+    a back triangle meet, is then claimed once instead of 0 or 2 times)."""
+    return _tie_fault(lambda E, ax, ay, bx, by, edge, facing: intersect.edge_sign(E, ax, ay, bx, by) * facing)
+
+
+def tie_flips_with_vertex_order():
+    """A slip in one of the three edges: the tie of U (the edge opposite vertex A) is read on
+    the reversed edge B -> C, so which edge of a triangle gets the wrong rule depends on the
+    rotation of its vertices (two triangles sharing an edge may then both take or both drop it)."""
+    return _tie_fault(lambda E, ax, ay, bx, by, edge, facing: jnp.where(
+        edge == 0, intersect.edge_sign(E, bx, by, ax, ay), intersect.edge_sign(E, ax, ay, bx, by)))
+
+
+def tie_ignores_edge_direction():
+    """The tie taken on the edge's end points in a canonical order (lower y first, as one might
+    to compute a shared edge the same way in both triangles) without flipping it back: both
+    triangles of an edge get the same sign for it."""
+    def tie(E, ax, ay, bx, by, edge, facing):
+        swap = (ay > by) | ((ay == by) & (ax > bx))
+        return intersect.edge_sign(E, jnp.where(swap, bx, ax), jnp.where(swap, by, ay),
+                                   jnp.where(swap, ax, bx), jnp.where(swap, ay, by))
+    return _tie_fault(tie)
+
+
+def tie_counts_as_inside():
+    """A zero edge function is compatible with either sign (the test before the tie rule): every
+    triangle around a shared edge or vertex takes the ray (double hits)."""
+    return patched(intersect, "inside_once", lambda orig: lambda U, V, W, x, y: intersect._inside(U, V, W))
+
+
+def tie_counts_as_outside():
+    """A zero edge function means outside: no triangle around a shared edge or vertex takes
+    the ray (the cracks the watertight test exists to close)."""
+    return _tie_fault(lambda E, ax, ay, bx, by, edge, facing: jnp.zeros_like(ax, jnp.int8))
+
+
+TIE_MUTANTS = {
+    "tie_flips_with_facing": tie_flips_with_facing,
+    "tie_flips_with_vertex_order": tie_flips_with_vertex_order,
+    "tie_ignores_edge_direction": tie_ignores_edge_direction,
+    "tie_counts_as_inside": tie_counts_as_inside,
+    "tie_counts_as_outside": tie_counts_as_outside,
+}
+"""Planted faults of the watertight test's tie rule (issue 23): caught by tests/test_exactly_once.py
+(fans through their vertex, closed meshes through every vertex and edge), not by the traversal
+theorems of :data:`MUTANTS` (a fault in the triangle test is in every traversal and the brute
+force alike)."""

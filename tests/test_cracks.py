@@ -145,7 +145,12 @@ from properties import theorems as T  # noqa: E402
 @settings(max_examples=40, deadline=None)
 @given(hs.closed_mesh_cases(max_rays=16))
 def test_theorem_rays_from_inside_hit(case):
-    T.rays_from_inside_hit(case)
+    judged = T.rays_from_inside_hit(case)["judged"]
+    # exactly once (issue 23), on the same cases and compiled programs: the all-hits count's
+    # parity is the winding number's, on every ray judged above and any from outside (its
+    # failure is shown in test_properties.test_hard_case_theorem_fails_for_the_non_watertight_test,
+    # the same check)
+    assert T.all_hits_parity(case)["judged"] >= judged
 
 
 def test_theorem_rays_from_inside_hit_judges_the_repro_and_skips_an_open_mesh():

@@ -46,13 +46,15 @@ def test_theorem_hard_cases_bit_identical():
     @settings(max_examples=40)
     def check(case):
         T.hard_cases_bit_identical(case)
+        T.hard_cases_all_hits_parity(case)  # the same cases and compiled programs (issue 23)
 
     check()
 
 
 def test_hard_case_theorem_fails_for_the_non_watertight_test():
-    """The theorem can fail: Moller-Trumbore lets rays from inside the torus slip through
-    shared edges and vertices (about 3.5% of vertex and edge rays in scripts/stability.py)."""
+    """The theorems can fail: Moller-Trumbore lets rays from inside the torus slip through
+    shared edges and vertices (about 3.5% of vertex and edge rays in scripts/stability.py), and
+    counts others twice (the all-hits parity, issue 23)."""
     from properties import hard_case_strategies as H
     from properties import hard_cases as hc
 
@@ -63,6 +65,9 @@ def test_hard_case_theorem_fails_for_the_non_watertight_test():
     T.hard_cases_bit_identical(case)  # watertight: passes
     with pytest.raises(AssertionError, match="from inside torus/identity missed"):
         T.hard_cases_bit_identical(case, intersector="moller-trumbore")
+    assert T.hard_cases_all_hits_parity(case)["judged"] == 600  # watertight: passes
+    with pytest.raises(AssertionError, match="the parity is wrong"):
+        T.hard_cases_all_hits_parity(case, intersector="moller-trumbore")
 
 
 def test_classify_ill_conditioned_t_near_the_origin():

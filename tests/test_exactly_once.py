@@ -332,3 +332,38 @@ def test_tie_mutant_is_caught(mutant):
             except AssertionError as e:
                 caught.append(f"{check.__name__}: {str(e).splitlines()[0]}")
     assert caught, f"mutant {mutant} passed every exactly-once check"
+
+
+# ----------------------------------------------------------------------------- the documented limits
+
+def test_documented_limits():
+    """docs/watertightness.md, "Where exactly once cannot hold": the examples as the page states
+    them, in every exact path."""
+    a, b, e, d = (np.array(p) for p in ((0.0, 0, 0), (4.0, 2, 1), (3.0, -2, 0), (1.0, 4, 1)))
+    m = (a + b) / 2
+    tj = np.array([[a, b, e], [b, m, d], [m, a, d], [b, a, m]])  # N, H1, H2, sliver
+    o = np.array([[2, 1, 8.5], [-7.734375, 5.015625, 14.609375]])
+    dirs = np.array([[0, 0, -8.0], [9.734375, -4.015625, -14.109375]])
+    assert (o + dirs == m).all()
+    rng = np.random.default_rng(0)  # rays through m from random origins, aimed exactly
+    ro = np.round(rng.uniform(-8, 8, (4096, 3)) * 64) / 64 + [0, 0, 8.0]
+    rd = (m - ro).astype(np.float32).astype(np.float64)
+    assert np.all(ro + rd == m)
+
+    top = (0, 0, 2.0)  # the shared edge: a-top
+    tets = np.array([t for c1, c2 in (((2.0, 1, 1), (2.0, -1, 1)), ((-2.0, -1, 1), (-2.0, 1, 1)))
+                     for t in ((a, c1, c2), (a, c2, top), (a, top, c1), (top, c2, c1))])
+    v, f = _cube()
+    for path in PATHS:
+        np.testing.assert_array_equal(hits(o, dirs, tj, path=path), [[0, 1, 0, 0], [1, 1, 0, 1]])
+        n = hits(ro, rd, tj, path=path).sum(axis=1)
+        assert np.bincount(n, minlength=4)[3] == (1132 if path == "float64" else 1198), path
+        assert set(n) == {1, 3}, path
+        two = hits(np.array([[1, 0, 1.0], [0, -5, 1.0]]), np.array([[-1, 0, 0.0], [0, 5, 0.0]]), tets,
+                   path=path)
+        assert two.sum(axis=1).tolist() == [3, 2], path
+        assert two[0, :4].sum() == 1 and two[0, 4:].sum() == 2 and two[1, :4].sum() == 2
+        along = hits(np.array([[-1, 0, 0.0]]), np.array([[1, 0, 0.0]]), v[f], path=path)[0]
+        x0 = np.all(v[f][:, :, 0] == 0, axis=1)
+        x2 = np.all(v[f][:, :, 0] == 2, axis=1)
+        assert along.sum() == 2 and along[x0].sum() == 1 and along[x2].sum() == 1, path

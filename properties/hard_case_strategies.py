@@ -20,6 +20,8 @@ torus at the identity placement, unit exponents, no poisoned component).
   :func:`trail.intersect.edge_exact`.
 - :func:`degenerate_triangles`: float32 [3, 3] zero-area triangles (repeated vertex, collinear
   along an axis, collinear on a general line), with their kind.
+- :func:`vertex_fans`: a closed triangle fan around a vertex, seen along a random direction
+  through it: rays at the vertex and at the spokes' midpoints.
 - :func:`cad_meshes`: a closed CAD-like mesh with T-junctions closed by exactly degenerate
   slivers, coplanar overlaps, duplicated faces and zero-area triangles, placed exactly at an
   offset of 1e2 ... 1e6 extents or a scale of 1e-6 ... 1e6 (:class:`CadMeshCase`);
@@ -34,13 +36,14 @@ import functools
 from typing import Optional
 
 import numpy as np
+from hypothesis import assume
 from hypothesis import strategies as st
 
 from . import hard_cases as hc
 
 __all__ = ["CAD_FAMILIES", "CadMeshCase", "FAMILIES", "HardCase", "HardMesh", "cad_meshes",
            "cad_rays", "closed_mesh_case", "closed_mesh_cases", "degenerate_triangles", "edge_quadruples",
-           "hard_cases", "hard_meshes", "hard_rays", "invalid_rays", "placements"]
+           "hard_cases", "hard_meshes", "hard_rays", "invalid_rays", "placements", "vertex_fans"]
 
 CLOSED_MESHES = ("torus", "box", "fandisk", "featuretype")
 FAMILIES = ("inside", "axis", "face", "on-surface", "invalid")
@@ -290,6 +293,47 @@ def degenerate_triangles(draw, *, kinds=None, max_coordinate: Optional[int] = No
             s = np.array([draw(step) * draw(st.sampled_from((1, -1))) for _ in range(3)])
         tri = np.stack([a, a + s, a + 2 * s])
     return tri.astype(np.float32), kind
+
+
+# --------------------------------------------------------------------------------- fans
+
+@st.composite
+def vertex_fans(draw, *, min_spokes: Optional[int] = None, max_spokes: Optional[int] = None):
+    """(triangles float64 [m, 3, 3], origins [1 + m, 3], directions [1 + m, 3], all float32
+    values): a closed fan (:func:`properties.hard_cases.fan`) of m spokes (``min_spokes`` ...
+    ``max_spokes``, default 3 ... 8) around a centre in [-64, 64]^3, seen along a random
+    direction: the first ray aimed at the centre (origin nudged so that origin + direction is the
+    centre where float32 allows), one ray aimed at each spoke's midpoint. The rim winds once
+    around the centre seen along the direction, each angle between neighbouring spokes in
+    (0.05, pi - 0.05), at radii 1 ... 16 and heights along the direction up to the radius; the
+    fan covers its centre (:func:`properties.hard_cases.fan_covers`) or is redrawn. Shrinks to a
+    regular triangle fan seen along (0, 0, 1)."""
+    lo = 3 if min_spokes is None else min_spokes
+    hi = 8 if max_spokes is None else max_spokes
+    _count_range("min_spokes", lo, "max_spokes", hi, 3, 64)
+    m = draw(st.integers(lo, hi))
+    unit = st.floats(-1, 1, allow_nan=False)
+    c = hc.as_dtype(np.array([draw(st.floats(-64, 64, allow_nan=False)) for _ in range(3)]))
+    d = np.array([draw(unit) for _ in range(2)] + [1.0])
+    d = d[np.roll(np.arange(3), draw(st.integers(0, 2)))] * draw(st.sampled_from((1.0, -1.0)))
+    d *= draw(st.floats(1, 32))
+    gaps = np.array([draw(st.floats(0.05, np.pi - 0.05)) for _ in range(m)])
+    gaps = gaps / gaps.sum() * 2 * np.pi
+    assume(gaps.max() < np.pi - 0.05)
+    ang = np.cumsum(gaps) + draw(st.floats(0, 2 * np.pi))
+    n = d / np.linalg.norm(d)
+    e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    r = np.array([draw(st.floats(1, 16)) for _ in range(m)])
+    h = np.array([draw(st.floats(-1, 1)) for _ in range(m)]) * r
+    rim = hc.as_dtype(c + r[:, None] * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)
+                      + h[:, None] * n)
+    tri = hc.fan(c, rim)
+    targets = np.concatenate([c[None], hc.as_dtype((c + rim) / 2)])
+    o, dirs = hc._aim(hc.as_dtype(targets - d), targets, np.float32, snap=True)
+    assume(hc.fan_covers(tri, dirs[0]) and np.any(dirs != 0, axis=1).all())
+    return tri, o, dirs
 
 
 # --------------------------------------------------------------------------------- traversal cases

@@ -54,6 +54,8 @@ function                                               returns
                                                        vertices, split edges, just past them
 ``fan(center, rim)``                                   float64 [m, 3, 3]: the closed triangle
                                                        fan around a vertex
+``fan_covers(tri, direction)``                         bool: the fan covers its centre seen
+                                                       along the direction
 ``conformance_square(cells, pixels, seed=)``           ConformanceSquare: the unit square cut
                                                        into cells x cells cells of two
                                                        triangles, vertices at random depths,
@@ -982,6 +984,23 @@ def fan(center, rim):
     return np.stack([np.broadcast_to(c, r.shape), r, np.roll(r, -1, axis=0)], axis=1)
 
 
+def fan_covers(tri, direction) -> bool:
+    """Whether the fan ``tri`` [m, 3, 3] (as :func:`fan` makes it: vertex 0 the centre, 1 and 2
+    the rim) covers a neighbourhood of its centre seen along ``direction`` [3], float64: the
+    rim's projections wind once around the centre with every angle between neighbouring spokes
+    in (0, pi). Then exactly one triangle contains each point near the centre."""
+    t = np.asarray(tri, np.float64)
+    d = np.asarray(direction, np.float64)
+    k = int(np.argmax(np.abs(d)))
+    e1, e2 = np.zeros(3), np.zeros(3)
+    e1[(k + 1) % 3], e2[(k + 2) % 3] = 1.0, 1.0
+    rim = t[:, 1] - t[:, 0]
+    rim = rim - np.outer(rim @ d / (d @ d), d)
+    ang = np.arctan2(rim @ e2, rim @ e1)
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi])) % (2 * np.pi)
+    return bool(np.all((gaps > 0) & (gaps < np.pi)) and abs(gaps.sum() - 2 * np.pi) < 1e-9)
+
+
 class ConformanceSquare(NamedTuple):
     """A heightfield over the unit square and rays along +z through it (see
     :func:`conformance_square`). Every ray crosses the surface exactly once."""
@@ -998,7 +1017,7 @@ SQUARE_RAYS = ("pixel", "vertex", "edge")
 """The ray kinds of :class:`ConformanceSquare`, indexed by its ``kind``."""
 
 
-def conformance_square(cells: int, pixels: int, *, seed: int) -> ConformanceSquare:
+def conformance_square(cells: int, pixels: int, *, seed: int, flat: bool = False) -> ConformanceSquare:
     """The single-hit conformance scene after the Vulkan CTS watertightness tests: the unit
     square cut into ``cells`` x ``cells`` cells, each split into two triangles along a diagonal
     drawn at random per cell, every vertex at a random depth z in [1, 2] (a float32 value; the
@@ -1006,15 +1025,16 @@ def conformance_square(cells: int, pixels: int, *, seed: int) -> ConformanceSqua
     faces wound counter-clockwise seen from +z; rays from z = 0 along +z through the centres
     of ``pixels`` x ``pixels`` pixels (kind 0; where ``pixels`` is a multiple of ``cells`` many
     lie exactly on a cell's diagonal, ``on_diagonal``), then through every interior grid vertex
-    (kind 1) and the midpoint of every interior grid edge (kind 2). Every ray crosses the
-    heightfield exactly once. Deterministic given the arguments."""
+    (kind 1) and the midpoint of every interior grid edge (kind 2). With ``flat`` every vertex is
+    at z = 1.5 (a grid of coplanar triangles). Every ray crosses the surface exactly once.
+    Deterministic given the arguments."""
     cells, pixels = _count("cells", cells), _count("pixels", pixels)
     if cells < 1 or pixels < 1:
         raise ValueError(f"cells={cells} and pixels={pixels} must be >= 1")
     rng = np.random.default_rng(seed)
     g = as_dtype(np.arange(cells + 1) / cells)
     x, y = np.meshgrid(g, g, indexing="ij")
-    z = as_dtype(rng.uniform(1, 2, x.shape))
+    z = np.full(x.shape, 1.5) if flat else as_dtype(rng.uniform(1, 2, x.shape))
     v = np.stack([x, y, z], axis=-1).reshape(-1, 3)
     vid = np.arange((cells + 1) ** 2).reshape(cells + 1, cells + 1)
     i, j = (a.reshape(-1) for a in np.meshgrid(np.arange(cells), np.arange(cells), indexing="ij"))

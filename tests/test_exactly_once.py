@@ -26,7 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
 
+from properties import hard_case_strategies as hs
 from properties import hard_cases as hc
 from properties import harness
 from trail import intersect
@@ -153,18 +155,6 @@ def fans_through_their_centre():
     return out
 
 
-def _covers(tri, o, d):
-    """Precondition, float64: seen along d, the fan's rim winds once around its centre with every
-    angle between neighbouring spokes in (0, pi) (so exactly one triangle contains each point
-    near the centre), and the ray goes through its target exactly (o + d)."""
-    e1, e2, _ = _frame(d)
-    rim = tri[:, 1] - tri[:, 0]
-    rim = rim - np.outer(rim @ d / (d @ d), d)  # projected along d
-    ang = np.arctan2(rim @ e2, rim @ e1)
-    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi])) % (2 * np.pi)
-    return np.all((gaps > 0) & (gaps < np.pi)) and abs(gaps.sum() - 2 * np.pi) < 1e-9
-
-
 def claims(tri, o, d, path, variant=""):
     """[n] number of the fan's triangles that each ray hits, checking first that every triangle
     decides the same for each of its 3 vertex rotations and both facings (the rule depends on
@@ -181,7 +171,7 @@ def claims(tri, o, d, path, variant=""):
 def check_fans(path, variant=""):
     n = 0
     for name, tri, o, d in fans_through_their_centre():
-        assert _covers(tri, o[0], d[0]), name
+        assert hc.fan_covers(tri, d[0]), name
         c = claims(tri, o, d, path, variant)
         assert (c == 1).all(), (f"fan {name}: rays through the centre and the spoke midpoints "
                                 f"claimed {c.tolist()} times, not once each")
@@ -195,6 +185,18 @@ def test_every_fan_claims_a_ray_through_its_vertex_exactly_once(path):
     heights: the ray through the centre and those through every spoke's midpoint are claimed by
     exactly one triangle, whatever the vertex rotation and facing of each triangle."""
     assert check_fans(path) == sum(len(r) + 1 for r in RIMS.values()) * len(DIRECTIONS)
+
+
+@settings(max_examples=60, deadline=None)
+@given(hs.vertex_fans())
+def test_property_a_fan_claims_a_ray_through_its_vertex_once(fan):
+    """Random fans around a float32 vertex, seen along random float32 directions aimed at the
+    vertex (exactly where float32 allows) and at the spokes' midpoints: the shear rounds, so the
+    ray meets the vertex's sheared point nearly, and exactly one triangle claims it in every
+    path, whatever the vertex rotation and facing."""
+    tri, o, d = fan
+    for path in PATHS:
+        assert (claims(tri, o, d, path) == 1).all(), path
 
 
 # ----------------------------------------------------------------------------- closed meshes
@@ -275,14 +277,14 @@ def test_rays_through_every_vertex_and_edge_of_closed_meshes_count_crossings_rig
 # ----------------------------------------------------------------------------- the conformance square
 
 @pytest.mark.parametrize("path", PATHS)
-@pytest.mark.parametrize("cells", [2, 3, 8, 16])
-def test_conformance_square_every_ray_hits_exactly_once(cells, path):
+@pytest.mark.parametrize("cells,flat", [(2, False), (3, False), (8, False), (16, False), (8, True)])
+def test_conformance_square_every_ray_hits_exactly_once(cells, flat, path):
     """The Vulkan CTS single-hit scene (unit square, cells x cells cells of two triangles,
-    vertices at random depths) with 64 x 64 rays along +z through pixel centres, every interior
-    grid vertex and edge midpoint: each ray hits exactly one triangle. For cells dividing 64,
-    many pixel centres lie exactly on a diagonal (the tie; for 3 cells, whose grid coordinates
-    are rounded, a few)."""
-    sq = hc.conformance_square(cells, 64, seed=cells)
+    vertices at random depths, or all coplanar) with 64 x 64 rays along +z through pixel
+    centres, every interior grid vertex and edge midpoint: each ray hits exactly one triangle.
+    For cells dividing 64, many pixel centres lie exactly on a diagonal (the tie; for 3 cells,
+    whose grid coordinates are rounded, a few)."""
+    sq = hc.conformance_square(cells, 64, seed=cells, flat=flat)
     n = hits(sq.origins, sq.directions, sq.vertices[sq.faces], path=path, width=512).sum(axis=1)
     bad = np.flatnonzero(n != 1)
     assert not bad.size, (f"{bad.size} of {len(n)} rays hit {sorted(set(n[bad].tolist()))} triangles; "

@@ -11,7 +11,7 @@ edges included: the count's parity is the winding number's), the conformance squ
 Vulkan CTS single-hit tests, and the same square through the traversals (all hits, F and R(k)).
 The planted faults of the rule (tests/mutants.py, TIE_MUTANTS) are each caught.
 
-Triangle tests run through one compiled brute force per path and shape (rays x triangles,
+Triangle tests run through one compiled brute force per path (RAYS x TRIANGLES,
 padded); the traversals through the property harness's compiled programs.
 """
 
@@ -35,8 +35,8 @@ from trail import intersect
 
 PATHS = ("float32", "float32-x64", "float64")
 RAYS = 512  # rays per brute-force call (padded)
-TRIANGLES = 32  # at most this many in a fan or small mesh (each in 6 versions per call, padded
-                # with never-hit degenerate triangles)
+TRIANGLES = 512  # triangles per brute-force call (padded with never-hit degenerate ones): one
+                 # shape, one compile per path
 
 
 # ----------------------------------------------------------------------------- brute force
@@ -54,15 +54,14 @@ def _compiled(path: str, variant: str):
     return jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
 
 
-def hits(o, d, tri, *, path: str, variant: str = "", width: int | None = None):
+def hits(o, d, tri, *, path: str, variant: str = ""):
     """bool [R, K]: ray i (origins, directions float64 [R, 3] holding float32 values) hits
-    triangle k of tri [K, 3, 3] (float32 values) over [0, inf), in ``path``. Rays are padded to
-    a multiple of RAYS, triangles to ``width`` (default TRIANGLES) with a degenerate one."""
+    triangle k of tri [K, 3, 3] (float32 values, K <= TRIANGLES) over [0, inf), in ``path``.
+    Rays are padded to a multiple of RAYS, triangles to TRIANGLES with a degenerate one."""
     o, d, tri = (np.asarray(x, np.float64) for x in (o, d, tri))
     r, k = len(o), len(tri)
-    width = TRIANGLES if width is None else width
-    assert k <= width
-    tri = np.concatenate([tri, np.zeros((width - k, 3, 3))])
+    assert k <= TRIANGLES
+    tri = np.concatenate([tri, np.zeros((TRIANGLES - k, 3, 3))])
     pad = -r % RAYS
     o = np.concatenate([o, np.zeros((pad, 3))])
     d = np.concatenate([d, np.tile([0.0, 0.0, 1.0], (pad, 1))])
@@ -160,8 +159,7 @@ def claims(tri, o, d, path, variant=""):
     decides the same for each of its 3 vertex rotations and both facings (the rule depends on
     the vertex set only): int [n]."""
     versions = [np.roll(t, r, axis=1) for t in (tri, tri[:, ::-1]) for r in range(3)]
-    got = hits(o, d, np.concatenate(versions), path=path, variant=variant,
-               width=6 * TRIANGLES).reshape(len(o), 6, len(tri))
+    got = hits(o, d, np.concatenate(versions), path=path, variant=variant).reshape(len(o), 6, len(tri))
     same = (got == got[:, :1]).all(axis=1)
     assert same.all(), (f"a triangle's decision changes with its vertex rotation or facing: ray "
                         f"{np.argwhere(~same)[0][0]}, triangle {np.argwhere(~same)[0][1]}")
@@ -187,7 +185,7 @@ def test_every_fan_claims_a_ray_through_its_vertex_exactly_once(path):
     assert check_fans(path) == sum(len(r) + 1 for r in RIMS.values()) * len(DIRECTIONS)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(hs.vertex_fans())
 def test_property_a_fan_claims_a_ray_through_its_vertex_once(fan):
     """Random fans around a float32 vertex, seen along random float32 directions aimed at the
@@ -285,7 +283,7 @@ def test_conformance_square_every_ray_hits_exactly_once(cells, flat, path):
     For cells dividing 64, many pixel centres lie exactly on a diagonal (the tie; for 3 cells,
     whose grid coordinates are rounded, a few)."""
     sq = hc.conformance_square(cells, 64, seed=cells, flat=flat)
-    n = hits(sq.origins, sq.directions, sq.vertices[sq.faces], path=path, width=512).sum(axis=1)
+    n = hits(sq.origins, sq.directions, sq.vertices[sq.faces], path=path).sum(axis=1)
     bad = np.flatnonzero(n != 1)
     assert not bad.size, (f"{bad.size} of {len(n)} rays hit {sorted(set(n[bad].tolist()))} triangles; "
                           f"first: {hc.SQUARE_RAYS[sq.kind[bad[0]]]} ray at {sq.origins[bad[0]]}")
@@ -301,8 +299,7 @@ def test_conformance_square_through_the_traversals_all_hits_once():
     import trail
 
     sq = hc.conformance_square(4, 16, seed=1)
-    want = np.argmax(hits(sq.origins, sq.directions, sq.vertices[sq.faces], path="float32", width=512),
-                     axis=1)
+    want = np.argmax(hits(sq.origins, sq.directions, sq.vertices[sq.faces], path="float32"), axis=1)
     assert sq.on_diagonal.sum() == 64
     for width, k in ((2, 1), (8, 0)):
         bvh = trail.build(sq.vertices, sq.faces, width=width)

@@ -301,7 +301,10 @@ def test_x64_branch_and_float32_fallback_make_the_same_hit_decisions(tmp_path):
         intersect.make_ray(o, d, jnp.float32(0), jnp.float32(jnp.inf)), tr, "watertight")[0]))(
         jnp.asarray(r.origins, jnp.float32), jnp.asarray(r.directions, jnp.float32), jnp.asarray(tri)))
     np.testing.assert_array_equal(np.isfinite(t32), np.isfinite(t64))
-    assert np.isfinite(t32).sum() > len(r)   # the vertex rays hit several triangles each
+    # the vertex rays meet their vertex, most aimed exactly (edge functions exactly 0 there, the
+    # tie rule's case): a third of them hit one of the 4 triangles tested (once, since issue 23)
+    assert hc.exact_aim(r, v)[vert].mean() > 0.5
+    assert np.isfinite(t32[vert]).any(axis=1).sum() > vert.sum() / 3
 
 
 # ----------------------------------------------------------------------------- cull vs triangle

@@ -227,7 +227,11 @@ def all_hits(bvh: BVH, origins, directions, *, stack_size: Optional[int] = 5, tm
              tmax=None, intersector: str = WATERTIGHT, stats: bool = False, record: int = 0,
              lanes: Optional[int] = None) -> Hit:
     """Every hit in the fixed interval [tmin, tmax]: ``n_hits`` counts them, t/prim is the
-    closest. Nothing shrinks the interval, so R(k) visits exactly F's leaves in F's order."""
+    closest. Nothing shrinks the interval, so R(k) visits exactly F's leaves in F's order.
+    With the watertight test a ray through a shared edge or vertex is counted once, so over
+    [0, inf) from a point off a closed mesh the count is odd inside and even outside
+    (docs/watertightness.md: where that holds, and where a mesh's T-junctions, non-manifold
+    edges or duplicated faces count a crossing more than once)."""
     if stack_size is None:
         return _run(bvh, origins, directions, tmin, tmax, algorithm="full", cull=False,
                     intersector=intersector, query=ALL, stats=stats, record=record, lanes=lanes)

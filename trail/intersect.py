@@ -451,7 +451,8 @@ def plane_distance(ray: Ray, tri, rel):
 
 
 def triangles_moller_trumbore(ray: Ray, tri):
-    """Moller-Trumbore (1997): fast, not watertight (rays through shared edges can slip).
+    """Moller-Trumbore (1997): fast, neither watertight (a ray through a shared edge can slip
+    between its triangles) nor exactly once (or be counted by both).
     Returns (t, u, v) [K] as :func:`triangles_watertight` does."""
     v0, v1, v2 = tri[:, 0], tri[:, 1], tri[:, 2]
     z = ray.zero

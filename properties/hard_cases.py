@@ -56,6 +56,8 @@ function                                               returns
                                                        fan around a vertex
 ``fan_covers(tri, direction)``                         bool: the fan covers its centre seen
                                                        along the direction
+``axis_frame(direction)``                              the two axes a ray along it is sheared
+                                                       into, and its dominant axis
 ``conformance_square(cells, pixels, seed=)``           ConformanceSquare: the unit square cut
                                                        into cells x cells cells of two
                                                        triangles, vertices at random depths,
@@ -984,6 +986,16 @@ def fan(center, rim):
     return np.stack([np.broadcast_to(c, r.shape), r, np.roll(r, -1, axis=0)], axis=1)
 
 
+def axis_frame(direction):
+    """(e1, e2, k): the unit vectors of the two axes after the dominant axis k of ``direction``
+    [3] (e1 = e_{k+1}, e2 = e_{k+2}, right-handed with e_k), the plane a ray along it is
+    sheared into."""
+    k = int(np.argmax(np.abs(np.asarray(direction, np.float64))))
+    e1, e2 = np.zeros(3), np.zeros(3)
+    e1[(k + 1) % 3], e2[(k + 2) % 3] = 1.0, 1.0
+    return e1, e2, k
+
+
 def fan_covers(tri, direction) -> bool:
     """Whether the fan ``tri`` [m, 3, 3] (as :func:`fan` makes it: vertex 0 the centre, 1 and 2
     the rim) covers a neighbourhood of its centre seen along ``direction`` [3], float64: the
@@ -991,9 +1003,7 @@ def fan_covers(tri, direction) -> bool:
     in (0, pi). Then exactly one triangle contains each point near the centre."""
     t = np.asarray(tri, np.float64)
     d = np.asarray(direction, np.float64)
-    k = int(np.argmax(np.abs(d)))
-    e1, e2 = np.zeros(3), np.zeros(3)
-    e1[(k + 1) % 3], e2[(k + 2) % 3] = 1.0, 1.0
+    e1, e2, _ = axis_frame(d)
     rim = t[:, 1] - t[:, 0]
     rim = rim - np.outer(rim @ d / (d @ d), d)
     ang = np.arctan2(rim @ e2, rim @ e1)

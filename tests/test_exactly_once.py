@@ -99,7 +99,7 @@ def test_edge_sign_is_the_sign_at_the_moved_point_and_flips_with_the_edge(dtype)
     want = np.array([_limit_sign(*c) for c in q.T])
     with (jax.enable_x64() if dtype == np.float64 else contextlib.nullcontext()):
         x = [jnp.asarray(c, dtype) for c in q]
-        E = x[0] * x[3] - x[1] * x[2]  # exact for these coordinates
+        E = x[0] * x[3] - x[1] * x[2]  # exact products: the sign is exact
         got = np.asarray(intersect.edge_sign(E, *x))
         back = np.asarray(intersect.edge_sign(-E, x[2], x[3], x[0], x[1]))
     assert got.dtype == np.int8
@@ -127,15 +127,6 @@ DIRECTIONS = [(0, 0, 1), (0, 0, -1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0
               (0.25, 0.5, 1), (-0.5, 0.25, -1), (1, -0.25, 0.125), (0.5, -1, 0.25)]
 
 
-def _frame(d):
-    """Two integer vectors spanning the plane across the dominant axis of d, right-handed with
-    it (so a counter-clockwise rim stays counter-clockwise seen along d)."""
-    k = int(np.argmax(np.abs(d)))
-    e1, e2 = np.zeros(3), np.zeros(3)
-    e1[(k + 1) % 3], e2[(k + 2) % 3] = 1.0, 1.0
-    return e1, e2, k
-
-
 def fans_through_their_centre():
     """(name, triangles [m, 3, 3], origins [n, 3], directions [n, 3]): each fan of RIMS around
     the centre (8, 8, 8) with its rim at heights -1, 0, 1 along the dominant axis, a ray in each
@@ -144,7 +135,7 @@ def fans_through_their_centre():
     out = []
     for (name, rim), d in itertools.product(RIMS.items(), DIRECTIONS):
         d = np.asarray(d, np.float64)
-        e1, e2, k = _frame(d)
+        e1, e2, k = hc.axis_frame(d)
         h = np.zeros(3)
         h[k] = 1.0
         rim3 = np.array([c + a * e1 + b * e2 + ((i % 3) - 1) * h for i, (a, b) in enumerate(rim)])

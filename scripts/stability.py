@@ -22,8 +22,15 @@ Figures per method, overall and per ray kind (random / vertex / edge):
   ``WatertightTest`` counts exactly this, and fails above 20 per million);
 - **double hits** (per million, trail only): a ray with closest hit t0 on which at least two
   distinct triangles report a hit with t in [t0, fl(t0 (1 + 2^-16))] (``trail.all_hits`` on that
-  interval): the ray went through a shared edge or vertex and both (all) sides accepted it. Also
-  reported with the interval [t0, t0] (bitwise-equal t: ``double_exact``);
+  interval), and the triangles around the closest one (those sharing a vertex with it, vertices
+  identified by their coordinates) that it hits in that interval cross the surface more often
+  in one direction than in the other by two or more (entering minus leaving, the sign of
+  n . d): a crossing counted twice, the ray through a shared edge or vertex accepted by both
+  (all) sides. Also reported with the interval [t0, t0] (bitwise-equal t: ``double_exact``).
+  The other rays with two or more hits in the interval are **touches** (``touch``: per
+  million): the ray crosses the surface several times at one point, leaving and entering
+  again at a concave vertex or edge (net 0 or 1), or meets another sheet within the interval;
+  a watertight test that counts every crossing once reports them too;
 - **parity errors** (per million, trail only, on the first ``--parity-rays`` rays): the number of
   hits on the whole ray (``trail.all_hits`` on [0, inf)) is even, although a ray from a point of
   winding number 1 crosses the closed surface an odd number of times (a miss or a double count);
@@ -112,6 +119,60 @@ def ulp32(x):
 
 # --------------------------------------------------------------------------------- float32 stage
 
+RING = 128  # candidates per ray for the double-hit check: the triangles around its closest hit
+
+
+def rings(v, f):
+    """int [F, RING]: for each face the faces that share a vertex with it (itself included;
+    vertices identified by their exact coordinates), -1 padded."""
+    _, inv = np.unique(np.asarray(v), axis=0, return_inverse=True)
+    cv = inv.reshape(-1)[np.asarray(f)]
+    flat = cv.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    start = np.searchsorted(flat[order], np.arange(flat.max() + 2))
+    out = np.full((len(f), RING), -1, np.int64)
+    for i, c in enumerate(cv):
+        ring = np.unique(np.concatenate([order[start[k]:start[k + 1]] // 3 for k in c]))
+        if len(ring) > RING:
+            raise ValueError(f"face {i} has {len(ring)} faces around it, more than RING={RING}")
+        out[i, :len(ring)] = ring
+    return out
+
+
+def net_crossings(v, f, ring, o, d, prim, lo, hi, isect, batch):
+    """For each ray with a closest hit ``prim`` >= 0: the triangles around it (``ring``) that
+    trail's ``isect`` test hits with t in [lo, hi], entering minus leaving (the sign of n . d,
+    n the float64 normal of the float32 vertices), int [n]; and the same for t == lo. 0 for
+    rays without a hit."""
+    import jax
+    import jax.numpy as jnp
+    from trail import intersect
+
+    tri = np.asarray(v, np.float64)[np.asarray(f)]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    tri = np.concatenate([tri, np.zeros((1, 3, 3))]).astype(np.float32)  # row -1: never hit
+
+    @jax.jit
+    @jax.vmap
+    def t_of(oo, dd, t0, t1, cand):
+        ray = intersect.make_ray(oo, dd, t0, t1)
+        return intersect.triangles(ray, cand, isect)[0]
+
+    net_w = np.zeros(len(o), np.int64)
+    net_e = np.zeros(len(o), np.int64)
+    todo = np.flatnonzero(prim >= 0)
+    for s in range(0, len(todo), batch):
+        i = todo[s:s + batch]
+        pad = np.concatenate([i, np.full(batch - len(i), i[0])])
+        cand = ring[prim[pad]]
+        t = np.asarray(t_of(o[pad], d[pad], lo[pad], hi[pad], tri[cand]))[:len(i)]
+        way = np.where(cand[:len(i)] >= 0, np.sign(np.einsum("rkj,rj->rk", normal[cand[:len(i)]],
+                                                            d[i].astype(np.float64))), 0)
+        net_w[i] = (np.isfinite(t) * way).sum(axis=1)
+        net_e[i] = ((t == lo[i, None]) * way).sum(axis=1)
+    return net_w, net_e
+
+
 def trace_methods(cfg, v, f, r, args, timings):
     """Closest hits of every method on rays r; double hits and parity for trail's methods."""
     import jax
@@ -122,6 +183,7 @@ def trace_methods(cfg, v, f, r, args, timings):
     d = r.directions.astype(np.float32)
     bvh = trail.build(v, f, width=args.width)
     fill = (np.zeros(3, np.float32), np.ones(3, np.float32))
+    ring = rings(v, f)
     out = {}
     for method, isect in (("trail-watertight", "watertight"), ("trail-fast", "moller-trumbore")):
         def closest(oo, dd, isect=isect):
@@ -146,8 +208,10 @@ def trace_methods(cfg, v, f, r, args, timings):
         t0 = time.perf_counter()
         (n_w,) = batched(window, (o, d, lo, hi_w), args.batch, fill + (np.float32(0), np.float32(-1)))
         (n_e,) = batched(window, (o, d, lo, hi_e), args.batch, fill + (np.float32(0), np.float32(-1)))
+        several = np.where(n_w >= 2, prim, -1)
+        net_w, net_e = net_crossings(v, f, ring, o, d, several, lo, hi_w, isect, args.batch)
         timings[f"{cfg}/{method}/double_hits_s"] = time.perf_counter() - t0
-        res = dict(t=t, prim=prim, n_window=n_w, n_exact=n_e)
+        res = dict(t=t, prim=prim, n_window=n_w, n_exact=n_e, net_window=net_w, net_exact=net_e)
         if args.parity_rays:
             m = min(args.parity_rays, len(o))
             zeros = np.zeros(m, np.float32)
@@ -330,12 +394,19 @@ def method_figures(r, res, gt, parity_rays, exact, v, f):
             fig[f"misses_{k}"] = int((miss & sel).sum())
             fig[f"rays_{k}"] = int(sel.sum())
         if "n_window" in x:
-            dw, de = x["n_window"] >= 2, x["n_exact"] >= 2
+            several_w, several_e = x["n_window"] >= 2, x["n_exact"] >= 2
+            if "net_window" in x:  # a crossing counted twice; else (older work files) any two hits
+                dw, de = several_w & (np.abs(x["net_window"]) >= 2), several_e & (np.abs(x["net_exact"]) >= 2)
+            else:
+                dw, de = several_w, several_e
+            touch = several_w & ~dw
             fig.update(double_window=int(dw.sum()), double_window_per_million=per_million(dw.sum(), len(prim)),
-                       double_exact=int(de.sum()), double_exact_per_million=per_million(de.sum(), len(prim)))
+                       double_exact=int(de.sum()), double_exact_per_million=per_million(de.sum(), len(prim)),
+                       touch=int(touch.sum()), touch_per_million=per_million(touch.sum(), len(prim)))
             for k, sel in kinds.items():
                 fig[f"double_window_{k}"] = int((dw & sel).sum())
                 fig[f"double_exact_{k}"] = int((de & sel).sum())
+                fig[f"touch_{k}"] = int((touch & sel).sum())
         if "n_all" in x:
             m = len(x["n_all"])
             odd = (x["n_all"] % 2) == 1
@@ -381,7 +452,7 @@ def method_figures(r, res, gt, parity_rays, exact, v, f):
 def table(results, invalid):
     lines = []
     head = (f"{'mesh':8s} {'placement':11s} {'method':17s} {'rays':>8s} {'miss/M':>8s} {'rnd':>5s} "
-            f"{'vtx':>5s} {'edge':>5s} {'dbl/M':>8s} {'dblx/M':>8s} {'par/M':>8s} {'wrong/M':>8s} "
+            f"{'vtx':>5s} {'edge':>5s} {'dbl/M':>8s} {'dblx/M':>8s} {'touch/M':>8s} {'par/M':>8s} {'wrong/M':>8s} "
             f"{'graze/M':>8s} {'tie/M':>8s} {'ulp50':>6s} {'ulp99':>6s} {'ulp999':>7s} {'ulpmax':>9s}")
     lines.append(head)
     lines.append("-" * len(head))
@@ -395,18 +466,20 @@ def table(results, invalid):
                 f"{mesh:8s} {place:11s} {method:17s} {fg['rays']:8d} {fg['misses_per_million']:8.1f} "
                 f"{fg['misses_random']:5d} {fg['misses_vertex']:5d} {fg['misses_edge']:5d} "
                 f"{fmt(fg.get('double_window_per_million'), 8)} {fmt(fg.get('double_exact_per_million'), 8)} "
+                f"{fmt(fg.get('touch_per_million'), 8)} "
                 f"{fmt(fg.get('parity_errors_per_million'), 8)} {fmt(fg.get('wrong_per_million'), 8)} "
                 f"{fmt(fg.get('grazes_per_million'), 8)} {fmt(fg.get('ties_per_million'), 8)} "
                 f"{fmt(u.get('median'), 6, 2)} {fmt(u.get('p99'), 6, 1)} {fmt(u.get('p999'), 7, 1)} "
                 f"{fmt(u.get('max'), 9, 1)}")
     lines.append("")
-    lines.append("per ray kind (random / vertex / edge): misses, double hits (window), parity errors, "
-                 "wrong primitives, grazes, ties; counts")
+    lines.append("per ray kind (random / vertex / edge): misses, double hits (window), touches, parity "
+                 "errors, wrong primitives, grazes, ties; counts")
     for cfg, figs in results.items():
         for method in ("trail-watertight", "trail-fast", "embree"):
             fg = figs[method]
             cell = lambda key: "/".join(str(fg.get(f"{key}_{k}", "-")) for k in KIND_NAMES)  # noqa: E731
             lines.append(f"{cfg:22s} {method:17s} miss {cell('misses'):>14s}  dbl {cell('double_window'):>20s}  "
+                         f"touch {cell('touch'):>14s}  "
                          f"par {cell('parity_errors'):>14s}  wrong {cell('wrong'):>14s}  graze {cell('grazes'):>14s}  "
                          f"tie {cell('ties'):>18s}")
         lines.append(f"{cfg:22s} exact vertex aim: {figs['exact_vertex_aim']:.3f}")

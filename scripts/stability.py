@@ -22,15 +22,14 @@ Figures per method, overall and per ray kind (random / vertex / edge):
   ``WatertightTest`` counts exactly this, and fails above 20 per million);
 - **double hits** (per million, trail only): a ray with closest hit t0 on which at least two
   distinct triangles report a hit with t in [t0, fl(t0 (1 + 2^-16))] (``trail.all_hits`` on that
-  interval), and the triangles around the closest one (those sharing a vertex with it, vertices
-  identified by their coordinates) that it hits in that interval cross the surface more often
-  in one direction than in the other by two or more (entering minus leaving, the sign of
-  n . d): a crossing counted twice, the ray through a shared edge or vertex accepted by both
-  (all) sides. Also reported with the interval [t0, t0] (bitwise-equal t: ``double_exact``).
-  The other rays with two or more hits in the interval are **touches** (``touch``: per
-  million): the ray crosses the surface several times at one point, leaving and entering
-  again at a concave vertex or edge (net 0 or 1), or meets another sheet within the interval;
-  a watertight test that counts every crossing once reports them too;
+  interval), and those hits cross the surface more often in one direction than in the other
+  by two or more (entering minus leaving, the sign of n . d; the triangles are found in the
+  leaves all_hits visits on the interval): a crossing counted twice, the ray through a shared
+  edge or vertex accepted by both (all) sides. Also reported with the interval [t0, t0]
+  (bitwise-equal t: ``double_exact``). The other rays with two or more hits in the interval
+  are **touches** (``touch``: per million): the ray crosses the surface several times at one
+  point, leaving and entering again at a concave vertex or edge (net 0 or 1), or meets several
+  sheets there (a quantised mesh's); a test that counts every crossing once reports them too;
 - **parity errors** (per million, trail only, on the first ``--parity-rays`` rays): the number of
   hits on the whole ray (``trail.all_hits`` on [0, inf)) is even, although a ray from a point of
   winding number 1 crosses the closed surface an odd number of times (a miss or a double count);
@@ -119,38 +118,26 @@ def ulp32(x):
 
 # --------------------------------------------------------------------------------- float32 stage
 
-RING = 128  # candidates per ray for the double-hit check: the triangles around its closest hit
+LEAVES = 32  # leaves recorded per ray for the double-hit check (a window of 2^-16 t meets few)
+OVERFLOW = 1 << 20  # net_crossings' answer where more leaves were visited than recorded
 
 
-def rings(v, f):
-    """int [F, RING]: for each face the faces that share a vertex with it (itself included;
-    vertices identified by their exact coordinates), -1 padded."""
-    _, inv = np.unique(np.asarray(v), axis=0, return_inverse=True)
-    cv = inv.reshape(-1)[np.asarray(f)]
-    flat = cv.reshape(-1)
-    order = np.argsort(flat, kind="stable")
-    start = np.searchsorted(flat[order], np.arange(flat.max() + 2))
-    out = np.full((len(f), RING), -1, np.int64)
-    for i, c in enumerate(cv):
-        ring = np.unique(np.concatenate([order[start[k]:start[k + 1]] // 3 for k in c]))
-        if len(ring) > RING:
-            raise ValueError(f"face {i} has {len(ring)} faces around it, more than RING={RING}")
-        out[i, :len(ring)] = ring
-    return out
-
-
-def net_crossings(v, f, ring, o, d, prim, lo, hi, isect, batch):
-    """For each ray with a closest hit ``prim`` >= 0: the triangles around it (``ring``) that
-    trail's ``isect`` test hits with t in [lo, hi], entering minus leaving (the sign of n . d,
-    n the float64 normal of the float32 vertices), int [n]; and the same for t == lo. 0 for
-    rays without a hit."""
+def net_crossings(bvh, o, d, lo, hi, isect, batch, stack_size):
+    """For each ray: the triangles trail's ``isect`` test hits with t in [lo, hi] (every one of
+    them lies in a leaf that ``trail.all_hits`` visits on that interval, whose rows are tested
+    here again; rays with hi < lo are skipped), entering minus leaving (the sign of n . d, n the
+    float64 normal of the float32 vertices): int [n], and the same for the hits with t == lo.
+    Where the record of visited leaves overflowed (more than LEAVES), OVERFLOW and 0: counted
+    as a double hit, unclassified."""
     import jax
     import jax.numpy as jnp
+    import trail
     from trail import intersect
 
-    tri = np.asarray(v, np.float64)[np.asarray(f)]
+    tri = np.asarray(bvh.tri, np.float64)
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    tri = np.concatenate([tri, np.zeros((1, 3, 3))]).astype(np.float32)  # row -1: never hit
+    rows = np.concatenate([tri, np.zeros((1, 3, 3))]).astype(np.float32)  # row -1: never hit
+    step = np.arange(bvh.max_leaf)
 
     @jax.jit
     @jax.vmap
@@ -160,16 +147,23 @@ def net_crossings(v, f, ring, o, d, prim, lo, hi, isect, batch):
 
     net_w = np.zeros(len(o), np.int64)
     net_e = np.zeros(len(o), np.int64)
-    todo = np.flatnonzero(prim >= 0)
+    todo = np.flatnonzero(hi >= lo)
     for s in range(0, len(todo), batch):
         i = todo[s:s + batch]
         pad = np.concatenate([i, np.full(batch - len(i), i[0])])
-        cand = ring[prim[pad]]
-        t = np.asarray(t_of(o[pad], d[pad], lo[pad], hi[pad], tri[cand]))[:len(i)]
+        rec = trail.all_hits(bvh, o[pad], d[pad], tmin=lo[pad], tmax=hi[pad], stack_size=stack_size,
+                             intersector=isect, record=LEAVES).record
+        first, n = np.asarray(rec.leaves), np.asarray(rec.n)
+        cand = np.where(first[:, :, None] >= 0, first[:, :, None] + step, -1).reshape(len(pad), -1)
+        cand = np.where(cand < bvh.num_triangles, cand, -1)
+        cand = np.sort(cand, axis=1)
+        cand[:, 1:][cand[:, 1:] == cand[:, :-1]] = -1  # a row twice (two leaves' ranges overlap)
+        t = np.asarray(t_of(o[pad], d[pad], lo[pad], hi[pad], rows[cand]))[:len(i)]
         way = np.where(cand[:len(i)] >= 0, np.sign(np.einsum("rkj,rj->rk", normal[cand[:len(i)]],
                                                             d[i].astype(np.float64))), 0)
-        net_w[i] = (np.isfinite(t) * way).sum(axis=1)
-        net_e[i] = ((t == lo[i, None]) * way).sum(axis=1)
+        full = n[:len(i)] > LEAVES
+        net_w[i] = np.where(full, OVERFLOW, (np.isfinite(t) * way).sum(axis=1))
+        net_e[i] = np.where(full, 0, ((t == lo[i, None]) * way).sum(axis=1))
     return net_w, net_e
 
 
@@ -183,7 +177,6 @@ def trace_methods(cfg, v, f, r, args, timings):
     d = r.directions.astype(np.float32)
     bvh = trail.build(v, f, width=args.width)
     fill = (np.zeros(3, np.float32), np.ones(3, np.float32))
-    ring = rings(v, f)
     out = {}
     for method, isect in (("trail-watertight", "watertight"), ("trail-fast", "moller-trumbore")):
         def closest(oo, dd, isect=isect):
@@ -208,8 +201,9 @@ def trace_methods(cfg, v, f, r, args, timings):
         t0 = time.perf_counter()
         (n_w,) = batched(window, (o, d, lo, hi_w), args.batch, fill + (np.float32(0), np.float32(-1)))
         (n_e,) = batched(window, (o, d, lo, hi_e), args.batch, fill + (np.float32(0), np.float32(-1)))
-        several = np.where(n_w >= 2, prim, -1)
-        net_w, net_e = net_crossings(v, f, ring, o, d, several, lo, hi_w, isect, args.batch)
+        several = n_w >= 2
+        net_w, net_e = net_crossings(bvh, o, d, lo, np.where(several, hi_w, -1).astype(np.float32),
+                                     isect, args.batch, args.stack_size)
         timings[f"{cfg}/{method}/double_hits_s"] = time.perf_counter() - t0
         res = dict(t=t, prim=prim, n_window=n_w, n_exact=n_e, net_window=net_w, net_exact=net_e)
         if args.parity_rays:

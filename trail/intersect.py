@@ -30,8 +30,10 @@ Rounding is named where it is handled:
   finite wherever the inside test says hit (:func:`hit_distance`), so the inside test's
   watertightness is never lost to the distance;
 - an edge function that comes out exactly zero is recomputed with its sign exact, in float32
-  without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products),
-  so a ray through a shared edge or vertex is decided consistently by all triangles around it;
+  without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products);
+  one that is exactly zero then (the ray meets the edge's line) gets the sign of a tie rule
+  (:func:`edge_sign`), the same for every triangle around the edge, so a ray through a shared
+  edge or vertex is accepted by exactly one triangle around it (docs/watertightness.md);
 - a hit at t = -0.0 is reported as +0.0, so ties at t = 0 (rays starting on a surface) give the
   same bits whatever order a traversal meets the tied triangles in;
 - every product that feeds an add goes through :func:`rounded`, so no program contracts it
@@ -362,35 +364,77 @@ def any_zero(U, V, W):
 
 
 def exact_edges(s: Sheared, U, V, W, zero):
-    """(U, V, W) with every exactly-zero edge function recomputed with its exact sign: in float64
-    when the vertices are float32 and x64 is enabled (the products of two float32 numbers are
-    exact in float64), otherwise in the working precision by :func:`edges_exact`. Every nonzero
-    edge function already has the exact sign of the determinant of the sheared float vertices
-    (rounding is monotone, and flushing to zero gives zero, not a wrong sign), so afterwards
-    every sign is exact: the inside test is that of the sheared float vertices in exact
-    arithmetic."""
+    """(U, V, W, inside) where some edge function is exactly zero: the edge functions with exact
+    signs, and the inside test with the tie rule (:func:`inside_once`).
+
+    The exact signs: in float64 when the vertices are float32 and x64 is enabled (the products
+    of two float32 numbers are exact in float64; then all three edge functions of a triangle
+    with a zero one are taken from float64, and the inside test from the float64 values, which
+    the cast back to float32 could flush to zero), otherwise in the working precision by
+    :func:`edges_exact` (each exactly-zero one recomputed). Every nonzero edge function already
+    has the exact sign of the determinant of the sheared float vertices (rounding is monotone,
+    and flushing to zero gives zero, not a wrong sign), so afterwards every sign is exact: the
+    inside test is that of the sheared float vertices in exact arithmetic."""
     dt = s.x[0].dtype
     if dt == jnp.float32 and jax.config.jax_enable_x64:
         x = tuple(c.astype(jnp.float64) for c in s.x)
         y = tuple(c.astype(jnp.float64) for c in s.y)
-        U64, V64, W64 = edges(Sheared(s.rel, x, y, s.depth), zero.astype(jnp.uint64))
-        exact = (U64.astype(dt), V64.astype(dt), W64.astype(dt))
-    else:
-        exact = edges_exact(s.x, s.y, zero)
-    return tuple(jnp.where(E == 0, Ex, E) for E, Ex in zip((U, V, W), exact))
+        E64 = edges(Sheared(s.rel, x, y, s.depth), zero.astype(jnp.uint64))
+        zero_here = any_zero(U, V, W)
+        hit = jnp.where(zero_here, inside_once(*E64, x, y), _inside(U, V, W))
+        U, V, W = (jnp.where(zero_here, E.astype(dt), E32) for E, E32 in zip(E64, (U, V, W)))
+        return U, V, W, hit
+    exact = edges_exact(s.x, s.y, zero)
+    U, V, W = (jnp.where(E == 0, Ex, E) for E, Ex in zip((U, V, W), exact))
+    return U, V, W, inside_once(U, V, W, s.x, s.y)
 
 
-def inside(U, V, W):
-    """The watertight inside test: no two edge functions of opposite signs (zero counts as
-    either: a ray exactly through an edge or vertex hits every triangle around it whose edge
-    functions vanish there; never a crack)."""
+def edge_sign(E, ax, ay, bx, by):
+    """The sign the watertight inside test gives the directed sheared edge a -> b: +1 or -1,
+    or 0 for a degenerate edge (a == b). Elementwise over arrays of one shape.
+
+    ``E``: the edge function ``ax * by - ay * bx`` with its exact sign (E(0) below, as
+    :func:`_edge` computes it and the exact fallback corrects it); ``ax, ay, bx, by``: the
+    edge's sheared end points (the ray pierces the sheared plane at the origin).
+
+    Where E != 0 the answer is sign(E). Where E == 0 (the ray meets the edge's line) it is the
+    sign the edge function takes at the point p = (eps, eps^2) for eps -> 0+ (Simulation of
+    Simplicity, Edelsbrunner and Muecke 1990; a top-left rule): E(p) = (a - p) x (b - p)
+    = E(0) + (b - a) x p = (bx - ax) eps^2 - (by - ay) eps, so -1 if ay < by, +1 if ay > by,
+    and for a horizontal edge (ay == by) the sign of bx - ax. The coordinates are compared
+    directly (a difference could round to 0). The answer depends on the edge's end points and
+    their order only, so it flips with the edge's direction (edge_sign(-E, b, a) =
+    -edge_sign(E, a, b)) and is the same for every triangle, facing and vertex rotation; every
+    triangle decides for the same moved ray, which passes through the interior of exactly one
+    triangle of a fan. For a == b the edge function is 0 at every point: the triangle then has
+    det = 0 (its projection has no interior) and is not hit."""
+    tie = jnp.where(ay < by, -1, jnp.where(ay > by, 1,
+                    jnp.where(bx > ax, 1, jnp.where(bx < ax, -1, 0))))
+    return jnp.where(E > 0, 1, jnp.where(E < 0, -1, tie)).astype(jnp.int8)
+
+
+def inside_once(U, V, W, x, y):
+    """The watertight inside test with the tie rule: whether all three edge signs of
+    :func:`edge_sign` agree (and none is 0). U, V, W with exact signs (U = C x B, V = A x C,
+    W = B x A, as :func:`edges` computes them); x, y: the sheared vertices (x_A, x_B, x_C),
+    (y_A, y_B, y_C)."""
+    A, B, C = 0, 1, 2
+    sU = edge_sign(U, x[C], y[C], x[B], y[B])
+    sV = edge_sign(V, x[A], y[A], x[C], y[C])
+    sW = edge_sign(W, x[B], y[B], x[A], y[A])
+    return (sU == sV) & (sV == sW) & (sU != 0)
+
+
+def _inside(U, V, W):
+    """The inside test where no edge function is zero (then :func:`inside_once`'s answer, at
+    a fraction of its cost): no two edge functions of opposite signs."""
     return ~(((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0)))
 
 
-def watertight_finish(ray: Ray, tri, s: Sheared, U, V, W):
-    """(t, u, v) of the watertight test from its edge functions (see :func:`triangles_watertight`)."""
+def watertight_finish(ray: Ray, tri, s: Sheared, U, V, W, hit):
+    """(t, u, v) of the watertight test from its edge functions and inside decision ``hit``
+    (see :func:`triangles_watertight`)."""
     z = ray.zero
-    hit = inside(U, V, W)
     det = (U + V) + W
     rcp = 1.0 / jnp.where(det == 0, jnp.ones_like(det), det)
     t = hit_distance(plane_distance(ray, tri, s.rel), sheared_distance(s.depth, U, V, W, rcp, z),
@@ -412,8 +456,17 @@ def triangles_watertight(ray: Ray, tri):
     (:func:`exact_edges`); only the rays (lanes) with such an edge pay for it
     (:func:`trail.lanes.only_where`). Two triangles sharing an edge compute its edge function
     from the same two sheared vertices with opposite signs (or both zero), so the sheared mesh
-    has no cracks, and a ray exactly through a shared edge or vertex hits every triangle around
-    it whose edge functions vanish there (double hits, never a miss)."""
+    has no cracks.
+
+    An edge function that is still zero (the ray meets the edge's line exactly) takes the sign
+    :func:`edge_sign` gives it, a function of the edge's two sheared endpoints alone: the sign
+    at a point infinitesimally off the ray's pierce point, the same point for every triangle.
+    So a ray exactly through a shared edge hits exactly one of its two triangles, and one
+    through a shared vertex exactly one triangle of the fan around it, for both facings and
+    every rotation of the vertices (docs/watertightness.md states what is guaranteed where).
+    Only the inside decision uses those signs: U, V, W, hence det, the barycentrics (0 on an
+    edge) and t, are the exact values. The tie work runs only where an edge function is
+    exactly zero (the exact fallback's branch); elsewhere the inside test is unchanged."""
     many = isinstance(tri, list)
     tris = [t if isinstance(t, tuple) else vertices(t) for t in (tri if many else [tri])]
     # the edge functions, each computed once: read by the inside test, det, t, u and v (see
@@ -427,7 +480,10 @@ def triangles_watertight(ray: Ray, tri):
         # crosses the cond is stored, and the shear is cheap to redo
         return [exact_edges(shear(ray, t), *e, ray.zero) for t, e in zip(tris, E)]
 
-    E = lanes.only_where(exact, lambda tris, ray, E: E, need, tris, ray, E,
+    def plain(tris, ray, E):
+        return [(*e, _inside(*e)) for e in E]
+
+    E = lanes.only_where(exact, plain, need, tris, ray, E,
                          bucket=None)  # a pool-level cond: none, or every lane
     out = [watertight_finish(ray, t, s, *e) for t, s, e in zip(tris, sh, E)]
     return out if many else out[0]
@@ -504,7 +560,8 @@ def plane_distance(ray: Ray, tri, rel):
 
 
 def triangles_moller_trumbore(ray: Ray, tri):
-    """Moller-Trumbore (1997): fast, not watertight (rays through shared edges can slip).
+    """Moller-Trumbore (1997): fast, neither watertight (a ray through a shared edge can slip
+    between its triangles) nor exactly once (or be counted by both).
     Returns (t, u, v) as :func:`triangles_watertight` does."""
     if isinstance(tri, list):
         return [triangles_moller_trumbore(ray, t) for t in tri]

@@ -95,4 +95,4 @@ def kernel(bvh: BVH, *, cull, intersector: str, query, record: int, dtype=jnp.fl
         mode, _, _, q, stats, rec = s
         return Trace(q, stats._replace(exhausted=mode != DONE), rec)
 
-    return lanes.Kernel(init, body, running, finish)
+    return lanes.Kernel(init, body, running, finish, alike=lambda ray: visit.misses_root(tab, ray))

@@ -27,12 +27,15 @@ import jax.numpy as jnp
 
 class Kernel(NamedTuple):
     """One-ray traversal: ``init(ray) -> state``; ``step(ray, state) -> state``;
-    ``running(state) -> bool[]``; ``finish(state) -> result`` (a pytree)."""
+    ``running(state) -> bool[]``; ``finish(state) -> result`` (a pytree). ``alike`` (optional):
+    ``alike(ray) -> bool[]``, rays whose results are all the same (the traversals: rays that
+    enter no child of the root); :func:`run_pool` traces one of them and copies its result."""
 
     init: Callable
     step: Callable
     running: Callable
     finish: Callable
+    alike: Optional[Callable] = None
 
 
 MIN_PACK = 256
@@ -144,16 +147,23 @@ def _where(c, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(c.reshape(c.shape + (1,) * (x.ndim - 1)), x, y), a, b)
 
 
+ALIKE_CHUNK = 4096
+"""Rays per chunk of :func:`run_pool`'s test for alike rays (a bound on its temporaries)."""
+
+
 def run_pool(kernel: Kernel, make_ray: Callable, rays, lanes: int):
     """Trace every ray of ``rays`` (a pytree of arrays with leading dimension R; ``make_ray``
     maps one ray's leaves to the kernel's ray) with ``lanes`` rays in flight. Returns the
     results of ``kernel.finish`` stacked over the R rays, in input order.
 
     The rays are made once, before the loop (``make_ray`` over all R: the ray's fields are
-    kept, about 80 bytes per float32 ray, so a refill is a gather). Each iteration: step every
-    busy lane; write the results of the lanes that just finished; give every free lane the next
-    waiting ray (its initial state: a ray that is done at once, e.g. an invalid one, is written
-    at the next iteration). Ends when no lane is busy and no ray waits."""
+    kept, about 80 bytes per float32 ray, so a refill is a gather). Rays that ``kernel.alike``
+    marks (camera rays that miss the scene's root boxes: most of a camera's rays) are not run
+    one lane-step each: the first of them is traced and its result copied to the others. Each
+    iteration: step every busy lane; write the results of the lanes that just finished; give
+    every free lane the next waiting ray (its initial state: a ray that is done at once, e.g. an
+    invalid one, is written at the next iteration). Ends when no lane is busy and no ray
+    waits."""
     n = jax.tree_util.tree_leaves(rays)[0].shape[0]
     lanes = max(1, min(int(lanes), n))
     vstep = jax.vmap(kernel.step)
@@ -165,8 +175,21 @@ def run_pool(kernel: Kernel, make_ray: Callable, rays, lanes: int):
     one = jnp.max(made.one) if hasattr(made, "one") else None
     kept = (lambda x: keep(x, one)) if one is not None else (lambda x: x)
 
-    def gather(idx):
-        return jax.tree_util.tree_map(lambda x: x[jnp.clip(idx, 0, n - 1)], made)
+    if kernel.alike is not None:  # the queue: the rays to trace, then one of the alike ones
+        alike = jax.lax.map(kernel.alike, made, batch_size=ALIKE_CHUNK)  # vmapped per chunk
+        work = ~alike
+        n_work = jnp.sum(work, dtype=jnp.int32)
+        first = jnp.argmax(alike).astype(jnp.int32)  # the alike ray that is traced
+        queue = jnp.zeros((n,), jnp.int32).at[jnp.where(work, jnp.cumsum(work, dtype=jnp.int32) - 1, n)].set(
+            jnp.arange(n, dtype=jnp.int32), mode="drop")
+        queue = queue.at[n_work].set(first, mode="drop")
+        n_queue = n_work + jnp.any(alike).astype(jnp.int32)
+    else:
+        queue, n_queue = jnp.arange(n, dtype=jnp.int32), jnp.asarray(n, jnp.int32)
+
+    def gather(idx):  # the rays at queue places idx (clipped; places past the queue are idle)
+        ray_ids = queue[jnp.clip(idx, 0, n - 1)]
+        return jax.tree_util.tree_map(lambda x: x[ray_ids], made)
 
     idx0 = jnp.arange(lanes, dtype=jnp.int32)
     ray0 = gather(idx0)
@@ -176,26 +199,30 @@ def run_pool(kernel: Kernel, make_ray: Callable, rays, lanes: int):
 
     def cond(c):
         idx = c[0]
-        return jnp.any(idx < n)
+        return jnp.any(idx < n_queue)
 
     def body(c):
         idx, ray, s, nxt, out = c
-        busy = kept(vrun(s) & (idx < n))  # read by every state field's select
+        live = idx < n_queue
+        busy = kept(vrun(s) & live)  # read by every state field's select
         s = _where(busy, vstep(ray, s), s)
-        done = kept(~vrun(s) & (idx < n))
+        done = kept(~vrun(s) & live)
         # the finished lanes write their results; the others write out of bounds (dropped)
-        at = jnp.where(done, idx, n)
+        at = jnp.where(done, queue[jnp.clip(idx, 0, n - 1)], n)
         res = vfinish(s)
         out = jax.tree_util.tree_map(lambda o, r: o.at[at].set(r, mode="drop"), out, res)
         # free lanes (just finished, or idle since the queue ran dry) take the next rays
-        free = done | (idx >= n)
+        free = done | ~live
         new_idx = nxt + jnp.cumsum(free, dtype=jnp.int32) - 1
-        new_idx = jnp.where(free, jnp.minimum(new_idx, n), idx)
+        new_idx = jnp.where(free, jnp.minimum(new_idx, n_queue), idx)
         nxt = nxt + jnp.sum(free, dtype=jnp.int32)
         new_ray = gather(new_idx)
         ray = _where(free, new_ray, ray)
         s = _where(free, vinit(new_ray), s)
-        return jnp.minimum(new_idx, n), ray, s, nxt, out
+        return jnp.minimum(new_idx, n_queue), ray, s, nxt, out
 
     c = (idx0, ray0, s0, jnp.asarray(lanes, jnp.int32), out0)
-    return jax.lax.while_loop(cond, body, c)[-1]
+    out = jax.lax.while_loop(cond, body, c)[-1]
+    if kernel.alike is not None:
+        out = jax.tree_util.tree_map(lambda o: _where(alike, jnp.broadcast_to(o[first], o.shape), o), out)
+    return out

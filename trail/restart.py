@@ -149,4 +149,4 @@ def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, 
         mode, *_, q, stats, rec = s
         return Trace(q, stats._replace(exhausted=mode != DONE), rec)
 
-    return lanes.Kernel(init, body, running, finish)
+    return lanes.Kernel(init, body, running, finish, alike=lambda ray: visit.misses_root(tab, ray))

@@ -203,6 +203,14 @@ def child_at(v: NodeVisit, r):
     return order.at_rank(v.rank, v.hit, r, v.refs), order.at_rank(v.rank, v.hit, r, v.t_entry)
 
 
+def misses_root(tab: Tables, ray: intersect.Ray):
+    """Whether a valid ray enters no child of the root: every traversal then ends at its first
+    step (the root visited, nothing pushed, no leaf), with the same result for every such ray
+    (no hit, one step, one iteration). The test is the first step's own node visit (the interval
+    has not shrunk yet: the limit is tmax for every query)."""
+    return (ray.tmax >= ray.tmin) & (visit_node(tab, ray, jnp.asarray(ROOT, jnp.int32), ray.tmax).m == 0)
+
+
 class Query(NamedTuple):
     """What a traversal accumulates: the best hit, and for ALL queries the number of hits."""
 

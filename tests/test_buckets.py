@@ -166,8 +166,9 @@ def test_forty_meshes_compile_a_handful():
     names = log.compiled
     assert set(names) <= {"jit(_trace)"}, names
     assert len(names) <= 2 * len(shapes) and len(shapes) <= 6, (len(names), shapes)
-    # about 200 maps per compiled program (the issue measured 411 per mesh for R(5) and F):
-    # the maps grow with the programs, not with the meshes
+    # about 380 maps per compiled program on CI (the lanes-minor programs, with the leaf batches
+    # and the root-miss shortcut, are larger than the first ones, which took about 200; the issue
+    # measured 411 per mesh for R(5) and F): the maps grow with the programs, not with the meshes
     grown = maps[-1] - maps[0]
-    assert grown < 300 * max(1, len(names)) and grown < 40 * 411 // 4, (grown, len(names))
+    assert grown < 500 * max(1, len(names)) and grown < 40 * 411 // 4, (grown, len(names))
     print(f"40 meshes: {len(shapes)} buckets, {len(names)} compiles, {grown} new memory maps")

@@ -264,6 +264,13 @@ def test_jit_vmap_and_user_code():
     # the BVH is a pytree argument: a jitted function of (bvh, rays)
     f = jax.jit(lambda b, o, d: trail.closest_hit(b, o, d, stack_size=2).prim)
     np.testing.assert_array_equal(np.asarray(f(bvh, o, d)), np.asarray(eager.prim))
+    # concrete rays closed over inside the caller's jit: staged into the caller's program, which
+    # refuses an inner jit with compiler options unless trail sees that it is nested
+    closed = jax.jit(lambda: trail.closest_hit(bvh, o, d, stack_size=0).t)()
+    np.testing.assert_array_equal(np.asarray(closed), np.asarray(eager.t))
+    shard = trail.shard_rays(trail.closest_hit, jax.make_mesh((1,), ("rays",)))
+    inside = jax.jit(lambda o, d: shard(bvh, o, d, stack_size=0).t)(o, d)
+    np.testing.assert_array_equal(np.asarray(inside), np.asarray(eager.t))
 
 
 def test_no_recompile_for_same_shapes():

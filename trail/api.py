@@ -133,14 +133,45 @@ alone: the process's other programs keep XLA's defaults. On a CPU with AVX-512,
 ``xla_cpu_prefer_vector_width=512`` too. Measured on bunny R(5) (``python scripts/compiler_options.py``):
 1.21-1.28x the rays per CPU-second of the defaults, the same bits (tests/test_traversal.py holds
 them to the defaults' bits), and a shorter first compile; ``xla_cpu_use_fusion_emitters=False``
-was 0.5x. Inside a caller's own jit the caller's program (and options) hold."""
+was 0.5x. Inside a caller's own jit (or vmap, grad, shard_map) the caller's program and options
+hold: see :func:`program`."""
 if _cpu_has_avx512():  # DebugOptions fields: other backends accept and ignore them
     COMPILER_OPTIONS["xla_cpu_prefer_vector_width"] = 512
 
 
-@functools.partial(jax.jit, static_argnames=("algorithm", "k", "cull", "intersector", "query",
-                                             "stats", "record", "lanes"),
-                   compiler_options=COMPILER_OPTIONS)
+def _at_top_level(*args) -> bool:
+    """Whether a jit called now is a top-level program (one that may carry ``compiler_options``):
+    no transformation is tracing (not the caller's jit, vmap, grad or shard_map) and no argument
+    is a tracer. JAX refuses ``compiler_options`` on a jit staged into another program."""
+    if buckets.is_traced(args):
+        return False
+    try:
+        from jax._src import core as jax_core
+        return isinstance(jax_core.trace_ctx.trace, jax_core.EvalTrace)
+    except (ImportError, AttributeError):  # a JAX without these internals: the safe answer
+        return False
+
+
+def program(fun=None, **jit_kwargs):
+    """``jax.jit(fun, **jit_kwargs)`` that compiles with :data:`COMPILER_OPTIONS` when it is
+    called as a program of its own, and as a plain jit (the caller's program and options hold)
+    when it is called inside the caller's jit, vmap, grad or shard_map."""
+    if fun is None:
+        return functools.partial(program, **jit_kwargs)
+    top = jax.jit(fun, compiler_options=COMPILER_OPTIONS, **jit_kwargs)
+    nested = jax.jit(fun, **jit_kwargs)
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        return (top if _at_top_level(args, kwargs) else nested)(*args, **kwargs)
+
+    call.top, call.nested = top, nested
+    call._cache_size = lambda: top._cache_size() + nested._cache_size()
+    return call
+
+
+@program(static_argnames=("algorithm", "k", "cull", "intersector", "query", "stats", "record",
+                          "lanes"))
 def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, stats, record, lanes):
     lead = o.shape[:-1]
     flat = [x.reshape(-1, 3) for x in (o, d)] + [x.reshape(-1) for x in (tmin, tmax)]

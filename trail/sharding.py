@@ -61,7 +61,7 @@ def shard_rays(traversal, mesh: jax.sharding.Mesh, axis: str | None = None):
         # check_vma=False: the traversal's loop state starts device-invariant (empty stacks,
         # no hit) and becomes per-device; each shard is independent, nothing is reduced
         specs = (P(), rays, rays, {k: rays for k in per_ray})
-        return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=rays,
-                                     check_vma=False), compiler_options=api.COMPILER_OPTIONS)
+        return api.program(jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=rays,
+                                         check_vma=False))
 
     return wrapped

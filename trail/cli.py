@@ -1,10 +1,22 @@
 """The ``trail`` command.
 
-    trail check [--examples N | --minutes M]   run every property (the main job)
-    trail bench [MESH]                          speed against error, R(k) vs F vs Embree
-    trail fuzz --minutes M --workers W          a long fuzz campaign
-    trail replay FILE                           re-run one repro case and show the difference
-    trail prove [--bounds ci|tiny|large]        check every small configuration, not a sample
+Checks a wide-BVH traversal (trail's own, or yours through ``--impl MODULE:NAME``) against
+its full-stack twin, brute force and Embree, and measures it::
+
+    trail check [--examples N | --minutes M]   every property for a budget, then a coverage table
+                                               (the main job; exit 0 only when nothing failed)
+    trail prove [--bounds tiny|ci|large]       every small configuration within bounds, not a sample;
+                                               the first counterexample is a smallest one
+    trail fuzz --minutes M [--workers W]       a long campaign; failures are minimized into
+                                               repro files under fuzz/found/
+    trail replay FILE                          re-run one repro file and show what differs
+    trail bench [MESH]                         rays/s of R(k), F, F+cull and Embree on the same rays,
+                                               with their error against a float64 reference
+
+``trail SUBCOMMAND --help`` gives each one's options. README.md at the repository's root says how
+to install trail, call it and check your own traversal; docs/ holds one reference page per topic
+(docs/prove.md for ``prove``, docs/byo-traversal.md for ``--impl``, docs/performance.md for
+``bench``).
 """
 
 from __future__ import annotations
@@ -53,7 +65,7 @@ def number(kind=int, *, least=None, above=None, most=None):
 
 
 def main(argv=None) -> int:
-    parser = Parser(prog="trail", description=__doc__.split("\n")[0])
+    parser = Parser(prog="trail", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     modules = {}
     for name, (module, help_) in COMMANDS.items():

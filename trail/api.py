@@ -166,6 +166,7 @@ def program(fun=None, **jit_kwargs):
         return (top if _at_top_level(args, kwargs) else nested)(*args, **kwargs)
 
     call.top, call.nested = top, nested
+    call.lower = top.lower  # ahead-of-time lowering (scripts/step_profile.py): the top-level program
     call._cache_size = lambda: top._cache_size() + nested._cache_size()
     return call
 

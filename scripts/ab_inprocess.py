@@ -4,8 +4,8 @@ trees of trail, each loaded as its own package and timed interleaved (A, B, A, B
 best of ``--rounds`` in process CPU time. On a shared machine this resolves a few percent where
 separate processes (scripts/ab_speed.py) do not; the parts are those of scripts/step_profile.py.
 
-    git archive <commit> | tar -x -C /tmp/before
-    PYTHONPATH=$PWD python scripts/ab_inprocess.py /tmp/before --rounds 40
+    mkdir -p out/before && git archive <commit> | tar -x -C out/before
+    PYTHONPATH=$PWD python scripts/ab_inprocess.py out/before --rounds 40
 
 Prints ns per lane (parts: 1024 camera rays, ITER iterations in one jitted loop) or per ray
 (traversals: 65,536 rays), and each tree's ratio to the first one given; and whether the

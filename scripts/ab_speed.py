@@ -3,9 +3,9 @@ alternating subprocesses (A, B, A, B), rays per process CPU-second (the machine 
 wall time includes waiting for a core), and whether the two trees return the same bits (and on
 how many rays they differ, where they do).
 
-    git archive <commit> | tar -x -C /tmp/before
-    python scripts/ab_speed.py /tmp/before . --rays 65536 --kinds camera,diffuse,shadow
-    python scripts/ab_speed.py /tmp/before . --rays 65536 --all-hits   # + trail.all_hits rows
+    mkdir -p out/before && git archive <commit> | tar -x -C out/before
+    python scripts/ab_speed.py out/before . --rays 65536 --kinds camera,diffuse,shadow
+    python scripts/ab_speed.py out/before . --rays 65536 --all-hits   # + trail.all_hits rows
 
 ``--all-hits`` adds, for every kind but shadow, ``trail.all_hits`` over [0, inf) with R(5) and
 F (rows "all R(5)", "all F"; their n_hits compared as well).

@@ -2,7 +2,7 @@
 ``validate``, on one core, after one small build that loads (or compiles) the compiled loops.
 
     python scripts/build_phases.py                               # bunny subdivided 3 times, width 8
-    python scripts/build_phases.py /work/shared/scenes/torus.STL 2 6
+    python scripts/build_phases.py trail/data/torus.STL 2 6 
     python scripts/build_phases.py sphere 8 8                    # trimesh icosphere(8): 1.3M triangles
 
 Arguments: a mesh file (or ``sphere``), how many times to subdivide it (for ``sphere``: the

@@ -2,7 +2,7 @@
 cache carries to the next process.
 
     python scripts/compile_count.py                              # 40 meshes, R(5) and F
-    python scripts/compile_count.py --cache /tmp/trail-jax-cache # run twice: the 2nd loads them
+    python scripts/compile_count.py --cache out/jax-cache      # run twice: the 2nd loads them
 
 The workload: ``--meshes`` cuts of an icosphere (the first n faces, n spread over
 ``--min``...``--max`` triangles, all distinct), built at ``--width``, 64 rays each with R(5)

@@ -35,7 +35,7 @@ KINDS=${KINDS:-camera,diffuse,shadow}
 ACCURACY_RAYS=${ACCURACY_RAYS:-16384}
 REPEATS=${REPEATS:-3}
 if [ -n "${OUT:-}" ]; then OUT_DIR=${OUT_DIR:-$OUT/gpu-bench}; else OUT_DIR=${OUT_DIR:-out/gpu-bench}; fi
-SITE=/tmp/trail-site
+SITE=$(mktemp -d)  # the wheels, installed for this run only
 export PYTHONPATH="$PWD:$SITE${PYTHONPATH:+:$PYTHONPATH}"
 
 echo "== machine"

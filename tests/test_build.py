@@ -17,14 +17,14 @@ from trail.topology import depth, from_topology, node_count, slot_count, to_topo
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 BUNNY = next((p for p in (ROOT / "trail" / "data" / "bunny.ply",
-                          pathlib.Path("/work/shared/scenes/bunny.ply")) if p.exists()), None)
+                          ROOT.parent / "shared" / "scenes" / "bunny.ply") if p.exists()), None)
 WIDTHS = [2, 3, 4, 6, 8, 16]
 
 
 @pytest.fixture(scope="module")
 def bunny():
     if BUNNY is None:
-        pytest.skip("bunny.ply is in neither trail/data/ nor /work/shared/scenes/")
+        pytest.skip("bunny.ply is in neither trail/data/ nor ../shared/scenes/")
     mesh = trimesh.load(BUNNY, force="mesh")
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
 

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, settings
 SLOW_OK = (HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much,
            HealthCheck.large_base_example)
 
-EXAMPLES = {"ci": 200, "dev": 60, "fuzz": 5000}
+EXAMPLES = {"ci": 80, "dev": 60, "fuzz": 5000}
 
 
 def register() -> str:

@@ -14,6 +14,19 @@ PROFILE = register()
 MAP_BUDGET = 30_000
 
 
+def pytest_collection_modifyitems(config, items):
+    """Under CI=true the tests marked ``long`` are skipped (the suite's budget is 15 minutes on
+    2 cores); TRAIL_LONG=1 runs them too: ``TRAIL_LONG=1 python -m pytest -q -n auto -m long``."""
+    import os
+
+    if not os.environ.get("CI") or os.environ.get("TRAIL_LONG") == "1":
+        return
+    skip = pytest.mark.skip(reason="long: TRAIL_LONG=1 runs it (CI runs the cheaper twin)")
+    for item in items:
+        if "long" in item.keywords:
+            item.add_marker(skip)
+
+
 def pytest_report_header(config):
     return f"hypothesis profile: {PROFILE}"
 

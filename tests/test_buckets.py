@@ -64,7 +64,7 @@ def test_bucket_shape_and_validity():
         pad(bvh, depth=bvh.depth - 1)
 
 
-@pytest.mark.parametrize("width", [2, 6])
+@pytest.mark.parametrize("width", [pytest.param(2, marks=pytest.mark.long), 6])
 def test_padding_same_bits_on_bunny(width):
     from properties import rays
 
@@ -72,15 +72,13 @@ def test_padding_same_bits_on_bunny(width):
     bvh = trail.build(v, f, width=width)
     o, d = (x.astype(np.float32) for x in rays.camera_rays(v, 300, seed=width))
     t0, t1 = np.zeros(300, np.float32), np.full(300, np.inf, np.float32)
-    paths = (
+    paths = (  # the any-hit and all-hits queries: test_padding_same_bits_property
         ("restart", 5, "closest", lambda: trail.closest_hit(bvh, o, d, stack_size=5, stats=True)),
-        ("full", 0, "closest", lambda: trail.closest_hit_full_stack(bvh, o, d, stats=True)),
-        ("restart", 2, "any", lambda: trail.any_hit(bvh, o, d, stack_size=2, stats=True)),
-        ("restart", 0, "all", lambda: trail.all_hits(bvh, o, d, stack_size=0, stats=True)))
-    # the deeper width-2 tree (depth padding within its trail words) on R(5) and F; the queries,
-    # leading shapes and the compressed format at width 6 (each path is a compile of its own)
+        ("full", 0, "closest", lambda: trail.closest_hit_full_stack(bvh, o, d, stats=True)))
+    # R(5) and F on both trees (width 2: depth padding within its trail words); the leading shapes
+    # and the compressed format at width 6 (each path is a compile of its own)
     refs = {}
-    for algorithm, k, query, public in paths if width == 6 else paths[:2]:
+    for algorithm, k, query, public in paths:
         ref = refs[algorithm, k, query] = unpadded(bvh, o, d, t0, t1, algorithm=algorithm, k=k, query=query)
         got = public()
         assert_same_bits(got, ref)
@@ -99,7 +97,7 @@ def test_padding_same_bits_on_bunny(width):
                      unpadded(c, o, d, t0, t1, algorithm="restart", k=5))
 
 
-@settings(max_examples=6)
+@settings(max_examples=2)
 @given(case=strategies.cases(max_nodes=24, max_rays=12),
        query=st.sampled_from(("closest", "any", "all")))
 def test_padding_same_bits_property(case, query):

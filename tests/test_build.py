@@ -519,7 +519,7 @@ def test_to_topology_needs_dense_prim_ids(bunny_bvhs):
         to_topology(shifted)
 
 
-@pytest.mark.parametrize("width", [4, 8])
+@pytest.mark.parametrize("width", [pytest.param(4, marks=pytest.mark.long), 8])
 def test_restart_trail_equals_full_stack_equals_brute_force_on_each_builders_tree(width):
     # the Morton and PLOC trees padded to one layout (node and triangle rows, depth, max_leaf):
     # each traversal compiles once for both trees

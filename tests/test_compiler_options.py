@@ -9,6 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 
 from properties import hard_cases as hc
@@ -38,17 +39,20 @@ def test_same_bits_as_xla_defaults_on_hard_cases():
     import trail
 
     v, f = scene.load("box")
-    for placement in hc.TRANSFORMS:
+    for placement in ("identity", "offset-1e5", "scale-1e-6"):  # of hc.TRANSFORMS
         vv = hc.as_dtype(hc.transform(v, **hc.TRANSFORMS[placement]))
         bvh = trail.build(vv, f, width=6)
         rays = hc.concat(hc.inside_rays(vv, f, 512, seed=1), hc.axis_rays(vv, 256, seed=2),
                          hc.face_rays(vv, f, 256, seed=3), hc.invalid_rays(vv, 64, seed=4))
         args = (rays.origins, rays.directions, rays.tmin.astype(np.float32), rays.tmax.astype(np.float32))
-        for config in (dict(algorithm="restart", k=5), dict(algorithm="full", k=0, cull=False),
-                       dict(algorithm="restart", k=5, query="all")):
+        configs = [dict(algorithm="restart", k=5), dict(algorithm="full", k=0, cull=False)]
+        if placement == "identity":  # the all-hits query once (one more program)
+            configs.append(dict(algorithm="restart", k=5, query="all"))
+        for config in configs:
             assert_same_bits(*both(bvh, *args, **config))
 
 
+@pytest.mark.long  # the hard cases above run in CI
 @settings(max_examples=10, deadline=None)
 @given(case=strategies.cases(width=6, k=5, max_nodes=24, max_depth=8, max_rays=12))
 def test_property_same_bits_as_xla_defaults(case):

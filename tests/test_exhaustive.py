@@ -287,7 +287,14 @@ def test_one_program_per_width_gives_the_traced_width_programs_bits():
 
 # ------------------------------------------------------------------------- planted faults
 
-@pytest.mark.parametrize("mutant", sorted(MUTANTS))
+# CI proves two faults whose smallest counterexample is at N = 2 here, and the single-sentinel flaw
+# in test_a_counterexample_replays_as_a_repro_file below; the others are long (one prover compile
+# each), and tests/test_mutants.py catches them in CI
+IN_CI = ("strict_cull", "wrong_level_on_pop")
+
+
+@pytest.mark.parametrize("mutant", [m if m in IN_CI else pytest.param(m, marks=pytest.mark.long)
+                                    for m in sorted(MUTANTS)])
 def test_every_planted_fault_is_found_at_the_ci_bounds(mutant):
     """`trail prove` at its default bounds finds every planted fault; the counterexample is
     the smallest failing configuration (nothing before it in the enumeration fails) and is
@@ -319,6 +326,8 @@ def test_a_counterexample_replays_as_a_repro_file(tmp_path):
         path = X.write_repro(found[0], tmp_path / "sentinel.json", bounds=CI, found_with=name)
         ok_planted, report = repro.replay(path)
     assert not ok_planted, report
+    used = {int(v) for v in (*found[0].entries, *found[0].hits) if v < CI.values}
+    assert len(used) <= TINY.values  # a smallest counterexample, as for the other planted faults
     rec = repro.read(path)
     assert rec.property == X.REPLAYS[found[0].theorem] and rec.case.k == found[0].k
     ok_real, report = repro.replay(path)

@@ -72,7 +72,14 @@ def _checker(name, seen, budget):
     return check
 
 
-@pytest.mark.parametrize("mutant", sorted(MUTANTS))
+# in CI each planted fault is caught once: these three by the prover (tests/test_exhaustive.py:
+# IN_CI and, for the single-sentinel flaw, the repro test), the others here; TRAIL_LONG=1 runs
+# both hunts for every fault
+BY_THE_PROVER_IN_CI = ("sentinel_read_as_last_child", "strict_cull", "wrong_level_on_pop")
+
+
+@pytest.mark.parametrize("mutant", [pytest.param(m, marks=pytest.mark.long) if m in BY_THE_PROVER_IN_CI
+                                    else m for m in sorted(MUTANTS)])
 def test_mutant_is_caught(mutant):
     theorem, examples = hunt(mutant)
     report = os.environ.get("TRAIL_MUTANT_REPORT")

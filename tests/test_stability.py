@@ -30,7 +30,6 @@ from trail import intersect, scene
 from trail.bvh import next_bucket, pad
 
 N_RAYS = 1024
-WIDTHS = (2, 8)  # every width: properties.theorems.hard_cases_bit_identical
 KS = (0, 1, 5)
 MESHES = ("torus", "box", "fandisk")
 PLACEMENTS = ("identity", "offset-1e5")
@@ -395,7 +394,7 @@ def test_rays_from_inside_are_aimed_exactly_at_vertices_where_float32_allows():
 
 # ----------------------------------------------------------------------------- F = R(k)
 
-@pytest.mark.parametrize("width", WIDTHS)
+@pytest.mark.parametrize("width", [pytest.param(2, marks=pytest.mark.long), 8])
 def test_restart_trail_equals_full_stack_bit_for_bit_on_hard_cases(width):
     for key in SWEEP:
         for r in (mixed(key),):

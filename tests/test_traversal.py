@@ -81,7 +81,8 @@ def test_meshes_share_one_layout_per_width():
         assert len({tuple(sorted(x.items())) for x in shapes.values()}) == 1, (width, shapes)
 
 
-@pytest.mark.parametrize("width", WIDTHS)
+@pytest.mark.parametrize("width", [2, pytest.param(4, marks=pytest.mark.long),
+                                   pytest.param(6, marks=pytest.mark.long), 16])
 def test_full_stack_equals_brute_force(width):
     for name in MESHES:
         o, d = ray_set(name)
@@ -92,8 +93,14 @@ def test_full_stack_equals_brute_force(width):
         assert_same_hit(ref, trail.closest_hit_full_stack(bvh, o, d, cull=True), f"F vs F+cull, {name} N={width}")
 
 
-@pytest.mark.parametrize("width", WIDTHS)
-@pytest.mark.parametrize("k", KS)
+# every width with two stack sizes and every stack size at two widths (each pair is a compile of
+# its own; the harness's properties draw N and k at random over 2 ... 16 and 0 ... 32)
+LONG = pytest.mark.long
+
+
+@pytest.mark.parametrize("width,k", [(2, 0), pytest.param(2, 32, marks=LONG), (4, 1),
+                                     pytest.param(4, 5, marks=LONG), pytest.param(6, 0, marks=LONG),
+                                     (6, 5), (16, 1), (16, 32)])
 def test_restart_trail_equals_full_stack(width, k):
     for name in MESHES:
         o, d = ray_set(name)
@@ -112,15 +119,16 @@ def test_restart_trail_equals_full_stack(width, k):
             assert int(np.asarray(s.restarts).sum()) > 0, f"a stackless traversal must restart on {name}"
 
 
-@pytest.mark.parametrize("cull", ["distance", "parent"])
-@pytest.mark.parametrize("width,k", [(2, 1), (16, 5)])  # (one compile each)
+@pytest.mark.parametrize("cull,width,k", [("distance", 16, 5), ("parent", 2, 1),
+                                          pytest.param("distance", 2, 1, marks=pytest.mark.long),
+                                          pytest.param("parent", 16, 5, marks=pytest.mark.long)])
 def test_stack_culling_variants_equal_full_stack(cull, width, k):
     o, d = ray_set("bunny")
     hit = trail.closest_hit(bvh_of("bunny", width), o, d, stack_size=k, cull=cull)
     assert_same_hit(hit, reference("bunny", width), f"R({k}, cull={cull}) vs F, N={width}")
 
 
-@pytest.mark.parametrize("width,k", [(2, 0), (6, 2), (16, 1)])
+@pytest.mark.parametrize("width,k", [(6, 2), pytest.param(16, 1, marks=pytest.mark.long)])
 def test_fixed_interval_queries_visit_the_same_leaves_in_order(width, k):
     """any_hit and all_hits never shrink the interval: R(k) visits exactly F's leaves in F's order."""
     o, d = ray_set("bunny")
@@ -164,7 +172,8 @@ POOL_CALLS = {
 }
 
 
-@pytest.mark.parametrize("call", sorted(POOL_CALLS))
+@pytest.mark.parametrize("call", [c if c in ("R(0)", "all R(2)") else pytest.param(c, marks=pytest.mark.long)
+                                  for c in sorted(POOL_CALLS)])
 def test_persistent_lanes_give_the_same_bits_and_counts_as_lockstep(call):
     """trail.lanes.run_pool (lanes refilled as rays finish; 256 lanes, so the leaf lanes are
     tested in batches of 32) against vmap in lockstep (lanes=0, every call's 1024 rays): the

@@ -44,7 +44,7 @@ def steps(fast: bool, figures: str) -> list[tuple[str, list[str], str]]:
          f"{figures}/heatmaps.png (steps per pixel of F and R(k), restarts)"),
         ("scale", [PY, "scripts/scale.py", "--out-dir", "out/scale"]
          + (["--max-rays", str(1 << 18), "--max-level", "1", "--repeats", "1"] if fast else []),
-         f"out/scale/scale.png, copied to {figures}/scale.png"),
+         "out/scale/scale.json and scale.png (rays/s against rays and against triangles)"),
         ("fit_pose", [PY, "scripts/fit_pose.py", "--png", f"{figures}/fit_pose.png"]
          + (["--steps", "60", "--size", "48"] if fast else ["--steps", "300", "--angle", "20"]),
          f"{figures}/fit_pose.png (a pose fitted through jax.grad of the hits)"),
@@ -81,8 +81,6 @@ def main(argv=None) -> int:
         if rc:
             print(f"figures.py: step {name} failed (exit {rc})", file=sys.stderr)
             return rc
-        if name == "scale":
-            (ROOT / figures / "scale.png").write_bytes((ROOT / "out" / "scale" / "scale.png").read_bytes())
         print(f"   {name}: {time.perf_counter() - start:.0f} s", flush=True)
     return 0
 

@@ -63,7 +63,8 @@ def main(argv=None) -> int:
                     help="where the figures go (default: docs, with --fast out/figures)")
     a = ap.parse_args(argv)
     figures = a.figures or ("out/figures" if a.fast else "docs")
-    (ROOT / figures).mkdir(parents=True, exist_ok=True)
+    if not a.list:
+        (ROOT / figures).mkdir(parents=True, exist_ok=True)
     plan = steps(a.fast, figures)
     names = [n for n, _, _ in plan]
     only = [s for s in a.only.split(",") if s]

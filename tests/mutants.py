@@ -105,6 +105,11 @@ MUTANTS = {
     "sentinel_read_as_last_child": sentinel_read_as_last_child,
 }
 
+# Which hunt catches each fault of MUTANTS under CI=true (each once; TRAIL_LONG=1 runs both):
+# these by the prover (tests/test_exhaustive.py; the single-sentinel flaw in its repro test), the
+# others by Hypothesis (tests/test_mutants.py). The prover's need N = 2 only.
+PROVED_IN_CI = ("sentinel_read_as_last_child", "strict_cull", "wrong_level_on_pop")
+
 
 # ---------------------------------------------------------------- a fault in another implementation
 

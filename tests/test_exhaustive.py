@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mutants import MUTANTS
+from mutants import MUTANTS, PROVED_IN_CI
 from properties import exhaustive as X
 from properties import harness
 from properties.reported import bits_of
@@ -287,10 +287,8 @@ def test_one_program_per_width_gives_the_traced_width_programs_bits():
 
 # ------------------------------------------------------------------------- planted faults
 
-# CI proves two faults whose smallest counterexample is at N = 2 here, and the single-sentinel flaw
-# in test_a_counterexample_replays_as_a_repro_file below; the others are long (one prover compile
-# each), and tests/test_mutants.py catches them in CI
-IN_CI = ("strict_cull", "wrong_level_on_pop")
+# in CI: mutants.PROVED_IN_CI, the single-sentinel flaw in test_a_counterexample_replays_as_a_repro_file
+IN_CI = tuple(m for m in PROVED_IN_CI if m != "sentinel_read_as_last_child")
 
 
 @pytest.mark.parametrize("mutant", [m if m in IN_CI else pytest.param(m, marks=pytest.mark.long)

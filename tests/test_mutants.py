@@ -15,7 +15,7 @@ import os
 import pytest
 from hypothesis import Phase, given, settings
 
-from mutants import MUTANTS
+from mutants import MUTANTS, PROVED_IN_CI
 from properties import strategies as S
 from properties import theorems as T
 from properties import harness, runner
@@ -72,13 +72,8 @@ def _checker(name, seen, budget):
     return check
 
 
-# in CI each planted fault is caught once: these three by the prover (tests/test_exhaustive.py:
-# IN_CI and, for the single-sentinel flaw, the repro test), the others here; TRAIL_LONG=1 runs
-# both hunts for every fault
-BY_THE_PROVER_IN_CI = ("sentinel_read_as_last_child", "strict_cull", "wrong_level_on_pop")
-
-
-@pytest.mark.parametrize("mutant", [pytest.param(m, marks=pytest.mark.long) if m in BY_THE_PROVER_IN_CI
+# in CI the faults of mutants.PROVED_IN_CI are caught by the prover instead (tests/test_exhaustive.py)
+@pytest.mark.parametrize("mutant", [pytest.param(m, marks=pytest.mark.long) if m in PROVED_IN_CI
                                     else m for m in sorted(MUTANTS)])
 def test_mutant_is_caught(mutant):
     theorem, examples = hunt(mutant)

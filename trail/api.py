@@ -139,17 +139,22 @@ if _cpu_has_avx512():  # DebugOptions fields: other backends accept and ignore t
     COMPILER_OPTIONS["xla_cpu_prefer_vector_width"] = 512
 
 
+try:  # the one JAX internal read here: which trace is current (resolved once, not per call)
+    from jax._src import core as _jax_core
+except ImportError:  # pragma: no cover
+    _jax_core = None
+
+
 def _at_top_level(*args) -> bool:
     """Whether a jit called now is a top-level program (one that may carry ``compiler_options``):
     no transformation is tracing (not the caller's jit, vmap, grad or shard_map) and no argument
-    is a tracer. JAX refuses ``compiler_options`` on a jit staged into another program."""
-    if buckets.is_traced(args):
+    is a tracer. JAX refuses ``compiler_options`` on a jit staged into another program. A JAX
+    without these internals gets the safe answer, False (the plain program)."""
+    if _jax_core is None or buckets.is_traced(args):
         return False
-    try:
-        from jax._src import core as jax_core
-        return isinstance(jax_core.trace_ctx.trace, jax_core.EvalTrace)
-    except (ImportError, AttributeError):  # a JAX without these internals: the safe answer
-        return False
+    trace = getattr(getattr(_jax_core, "trace_ctx", None), "trace", None)
+    eval_trace = getattr(_jax_core, "EvalTrace", None)
+    return eval_trace is not None and isinstance(trace, eval_trace)
 
 
 def program(fun=None, **jit_kwargs):

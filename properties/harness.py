@@ -11,7 +11,6 @@ it in tests/test_harness.py.
 from __future__ import annotations
 
 import contextlib
-import functools
 from typing import NamedTuple
 
 import jax
@@ -19,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from trail import brute, buckets, full_stack, intersect, restart, visit
-from trail.api import COMPILER_OPTIONS
+from trail.api import program
 from trail.bvh import BVH, MAX_TRAIL_WORDS, MAX_WIDTH, next_bucket, pad
 from trail.restart import CULLS, MAX_STACK
 
@@ -70,8 +69,7 @@ def _depth_bucket(bvh: BVH) -> int:
     return DEPTH_BUCKETS[0] if _small(bvh) else _bucket_of(max(bvh.depth, DEPTH_BUCKETS[1]), DEPTH_BUCKETS)
 
 
-@functools.partial(jax.jit, static_argnames=("algorithm", "intersector", "record", "depth", "variant"),
-                   compiler_options=COMPILER_OPTIONS)
+@program(static_argnames=("algorithm", "intersector", "record", "depth", "variant"))
 def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, cull, query, *,
          algorithm, intersector, record, depth, variant):
     """cull: traced index into restart.CULLS; query: traced index into visit.QUERIES.

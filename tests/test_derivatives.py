@@ -35,11 +35,11 @@ def _run(name, examples, seen=None, **kw):
 
 def test_derivative_properties_of_trails_hits():
     """On generated trees: R(k), F and brute force give the same derivative bits, equal to the
-    formula rounded op by op (eagerly; the in-program variant runs in ``trail check`` and, on a
-    real mesh, below); jacrev = jacfwd; zero derivatives without a hit, no NaN. One test, so
+    formula rounded op by op (eagerly and inside one program of the caller's, under jvp and vjp,
+    as ``trail check`` runs it); jacrev = jacfwd; zero derivatives without a hit, no NaN. One test, so
     that the three share their compiled traversals."""
     seen = []
-    _run("derivatives_bit_identical", 12, seen, in_program=False)
+    _run("derivatives_bit_identical", 12, seen)
     assert sum(s["rays with a derivative"] for s in seen) > 20
     _run("reverse_equals_forward", 4)
     seen = []

@@ -195,13 +195,12 @@ def test_persistent_lanes_give_the_same_bits_and_counts_as_lockstep(call):
 @settings(max_examples=8, deadline=None)
 @given(case=strategies.cases(width=2, k=1, max_nodes=24, max_depth=8, max_rays=12)
        | strategies.cases(width=6, k=5, max_nodes=24, max_depth=8, max_rays=12))
-def test_property_per_slot_pool_equals_compact_rows(case):
-    """Property: the two layouts of the one step, on any generated tree and rays, give the same
-    bits, counts and visit records: the public traversal (static width and k: the BVH read one
-    value per slot, the short stack a tuple of slots, persistent lanes with the leaf lanes in
-    batches; 256 lanes over the case's rays repeated) and the harness's (width and k traced: the
-    compact rows and array stacks, one ray per vmapped lane). Preconditions: none (invalid rays
-    included)."""
+def test_property_public_path_equals_harness_driver(case):
+    """Property: the one step, driven two ways, on any generated tree and rays, gives the same
+    bits, counts and visit records: the public traversal (width and k static, capacity k,
+    persistent lanes with the leaf lanes in batches; 256 lanes over the case's rays repeated)
+    and the harness's (width and k traced in one program of capacity 32 over a 16-wide padded
+    tree, one ray per vmapped lane). Preconditions: none (invalid rays included)."""
     r = len(case.origins)
     reps = 1024 // r + 1
     o, d, t0, t1 = (np.tile(x, (reps,) + (1,) * (x.ndim - 1))[:1024 // r * r] for x in

@@ -12,14 +12,8 @@ import jax.numpy as jnp
 
 def ranks(t_entry, hit):
     """rank[i] = position of slot i among the hit slots, nearest first, and the number of hit
-    slots m, for lists of values per slot (a list of int32 back) or arrays [N] (an array [N]
-    back). Ranks of slots that are not hit are meaningless."""
-    if not isinstance(t_entry, list):
-        n = t_entry.shape[0]
-        idx = jnp.arange(n)
-        tj, ti = t_entry[None, :], t_entry[:, None]
-        before = (tj < ti) | ((tj == ti) & (idx[None, :] < idx[:, None]))  # [i, j]: j before i
-        return jnp.sum(before & hit[None, :], axis=1).astype(jnp.int32), jnp.sum(hit).astype(jnp.int32)
+    slots m, for lists of values per slot (a list of int32 back). Ranks of slots that are not
+    hit are meaningless."""
     n = len(t_entry)
     rank = []
     for i in range(n):
@@ -35,11 +29,7 @@ def ranks(t_entry, hit):
 
 def at_rank(rank, hit, r, values):
     """The value of the slot holding rank r (r: any int32 shape); slot 0's where no hit slot
-    holds it (callers mask it). Lists per slot, or arrays [N]."""
-    if not isinstance(values, list):
-        n = values.shape[0]
-        match = hit & (rank == jnp.asarray(r)[..., None])
-        return values[jnp.sum(jnp.where(match, jnp.arange(n, dtype=jnp.int32), 0), axis=-1)]
+    holds it (callers mask it). Lists per slot."""
     out = values[0]
     for s in range(1, len(values)):
         out = jnp.where(hit[s] & (rank[s] == r), values[s], out)

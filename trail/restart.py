@@ -49,13 +49,17 @@ def trace(bvh: BVH, ray: intersect.Ray, **config) -> Trace:
 
 
 def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, record: int,
-           k=None, width=None, words: int | None = None, dtype=jnp.float32) -> lanes.Kernel:
+           k=None, width=None, words: int | None = None, iterations: int | None = None,
+           dtype=jnp.float32) -> lanes.Kernel:
     """R(k) as a one-ray :class:`trail.lanes.Kernel`. ``capacity`` (static) sizes the short
     stack's arrays; ``k`` (default capacity) is its logical size and ``width`` (default
     bvh.width) the trail's N: either may be a traced int32, so that one compiled program serves
     a whole range of them (the harness runs trees of every width padded into a 16-wide
     layout). ``words`` overrides the trail's static word count (default: what bvh.depth needs
-    at this width). ``dtype``: the rays' float dtype."""
+    at this width). ``iterations`` overrides the iteration cap (default
+    :func:`iteration_cap` of ``bvh``: a forest passes one tree's). ``dtype``: the rays' float
+    dtype. The kernel's rays are :class:`trail.intersect.Ray` or, for a forest,
+    :class:`trail.visit.Rooted`."""
     k = capacity if k is None else k
     lay = rt.Layout(bvh.width if width is None else width)
     sentinel = lay.sentinel
@@ -64,25 +68,23 @@ def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, 
     is_parent = visit.choice(cull, "parent", CULLS)
     is_dist = visit.choice(cull, "distance", CULLS)
     with_dist = is_dist is not False
-    # a static configuration reads the BVH per slot, lanes minor (the persistent lanes'
-    # layout); a traced one (the harness) in the compact rows, which compile to fewer operations
-    static = isinstance(k, int) and (width is None or isinstance(width, int)) \
-        and isinstance(cull, str) and isinstance(query, str)
     st0 = short_stack.empty(capacity, k, with_last=is_parent is not True, with_dist=with_dist, dtype=dt)
     q0 = visit.Query(intersect.no_hit(dt), jnp.asarray(0, jnp.int32))
     zero = jnp.asarray(0, jnp.int32)
-    cap = iteration_cap(bvh)
-    tab = visit.tables(bvh, slots=static)
+    cap = iteration_cap(bvh) if iterations is None else iterations
+    tab = visit.tables(bvh)
 
     def init(ray):
+        ray, root = visit.rooted(ray)
         valid = ray.tmax >= ray.tmin
-        return (jnp.where(valid, VISIT, DONE), jnp.asarray(visit.ROOT, jnp.int32), zero,
+        return (jnp.where(valid, VISIT, DONE), root, zero,
                 rt.empty(words), st0, q0, visit.zero_stats(), visit.empty_record(record))
 
     def running(s):
         return (s[0] != DONE) & (s[6].iterations < cap)
 
     def body(ray, s):
+        ray, root = visit.rooted(ray)
         mode, cur, level, trail, st, q, stats, rec = s
         lim = visit.limit(ray, q, query)
         is_node = (mode == VISIT) & (cur >= 0)
@@ -131,7 +133,7 @@ def kernel(bvh: BVH, *, capacity: int, cull: str, intersector: str, query: str, 
         restart = found & ~has
         pop_level = jnp.where(is_parent, p, p + 1)  # a parent entry is re-intersected on its level
         pop_mode = jnp.where(~found, DONE, jnp.where(skip, POP, VISIT))
-        pop_cur = jnp.where(has, top_ref, visit.ROOT)
+        pop_cur = jnp.where(has, top_ref, root)
         pop_level = jnp.where(has, pop_level, 0)
         popped = select(has, short_stack.drop_top(st, k), st) if capacity > 0 else st
 

@@ -111,46 +111,20 @@ class Triangles(NamedTuple):
         return tris, [self.prim[r] for r in rows]
 
 
-class NodeRows(NamedTuple):
-    """The compact layout of the nodes (:func:`tables` with ``slots=False``): a node's slots
-    are read as arrays [N], one row each (fewer operations in a compiled program whose width
-    or stack size is traced; the lanes are then the major dimension)."""
-
-    bvh: object  # trail.BVH or trail.CompressedBVH: its own boxes(node)
-    ref: jax.Array  # [M, N]
-
-    def slots(self, node):
-        lo, hi = self.bvh.boxes(node)
-        return intersect.vec(lo), intersect.vec(hi), self.ref[node]
-
-
-class TriangleRows(NamedTuple):
-    """The compact layout of the triangles: ``tri`` [P + L, 3, 3], ``prim`` [P + L], padded as
-    :class:`Triangles`; a leaf's rows are read as arrays [L]."""
-
-    tri: jax.Array
-    prim: jax.Array
-
-    def block(self, first, size: int):
-        tri = jax.lax.dynamic_slice_in_dim(self.tri, first, size)
-        return intersect.vertices(tri), jax.lax.dynamic_slice_in_dim(self.prim, first, size)
-
-
 class Tables(NamedTuple):
-    nodes: object  # Nodes, CompressedNodes or NodeRows
-    triangles: object  # Triangles or TriangleRows
+    nodes: object  # Nodes or CompressedNodes
+    triangles: Triangles
 
 
-def tables(bvh, *, slots: bool = True) -> Tables:
+def tables(bvh) -> Tables:
     """The BVH in the layout the traversals gather from (computed once per traced program,
-    outside the traversal loop). ``slots``: per-slot and per-coordinate arrays, each read
-    one value per slot (:class:`Nodes`, :class:`Triangles`: the persistent lanes' layout);
-    ``False``: the compact rows (:class:`NodeRows`, :class:`TriangleRows`)."""
+    outside the traversal loop): per-slot and per-coordinate arrays, each read one value per
+    slot (:class:`Nodes` or :class:`CompressedNodes`, and :class:`Triangles`). Every
+    configuration of every traversal reads this one layout, whether its width, stack size,
+    culling variant and query are static (the public functions) or traced (the property
+    harness)."""
     ml = bvh.max_leaf
     pad = lambda a, fill: jnp.concatenate([a, jnp.full((ml,) + a.shape[1:], fill, a.dtype)])  # noqa: E731
-    if not slots:
-        ref = child_refs(bvh.kind, bvh.index, bvh.count)
-        return Tables(NodeRows(bvh, ref), TriangleRows(pad(bvh.tri, 0), pad(bvh.prim, -1)))
     refs = tuple(child_refs(bvh.kind[:, s], bvh.index[:, s], bvh.count[:, s]) for s in range(bvh.width))
     if hasattr(bvh, "qlo"):
         nodes = CompressedNodes(_columns(bvh.origin[:, None])[0], _columns(bvh.exp[:, None])[0],
@@ -163,7 +137,7 @@ def tables(bvh, *, slots: bool = True) -> Tables:
 
 class NodeVisit(NamedTuple):
     """One node visit; every field but m a list over the node's slots (scalars, or [lanes]
-    arrays), or in the compact layout an array [N]."""
+    arrays)."""
 
     refs: list  # child references
     t_entry: list  # entry distances of the hit slots (NaN for the others)
@@ -174,12 +148,6 @@ class NodeVisit(NamedTuple):
 
 def visit_node(tab: Tables, ray: intersect.Ray, node, t_limit) -> NodeVisit:
     lo, hi, refs = tab.nodes.slots(node)
-    if not isinstance(refs, list):  # the compact layout: arrays [N]
-        n = refs.shape[0]
-        t, h = intersect.slab(ray, lo, hi, intersect.cull_bound(t_limit, ray.zero))
-        hit = h & (refs != 0)  # != 0: EMPTY
-        rank, m = order.ranks(t, hit)
-        return NodeVisit(refs, jnp.where(hit, t, jnp.nan), hit, rank, m)
     n = len(refs)
     # each hit slot's entry distance, NaN where the slot is not hit, computed once (it is read by
     # the order, the entered child and every pushed entry: intersect.keep); then each slot's
@@ -203,12 +171,38 @@ def child_at(v: NodeVisit, r):
     return order.at_rank(v.rank, v.hit, r, v.refs), order.at_rank(v.rank, v.hit, r, v.t_entry)
 
 
-def misses_root(tab: Tables, ray: intersect.Ray):
-    """Whether a valid ray enters no child of the root: every traversal then ends at its first
+class Rooted(NamedTuple):
+    """A ray that starts at its own ``root`` node row instead of :data:`ROOT`: the rays of a
+    *forest*, many trees in one BVH's arrays, each ray traversing its own tree (the prover runs
+    every tree of a batch through one public call this way). The trail, the stack and every
+    other rule are unchanged: a restart re-descends from the ray's root."""
+
+    ray: intersect.Ray
+    root: jax.Array  # int32 node row
+
+    @property
+    def one(self):
+        return self.ray.one
+
+    @property
+    def dtype(self):
+        return self.ray.dtype
+
+
+def rooted(ray) -> tuple:
+    """(the ray, its root node row): :data:`ROOT` for a plain ray, its own for a :class:`Rooted`."""
+    if isinstance(ray, Rooted):
+        return ray.ray, ray.root
+    return ray, jnp.asarray(ROOT, jnp.int32)
+
+
+def misses_root(tab: Tables, ray):
+    """Whether a valid ray enters no child of its root: every traversal then ends at its first
     step (the root visited, nothing pushed, no leaf), with the same result for every such ray
     (no hit, one step, one iteration). The test is the first step's own node visit (the interval
     has not shrunk yet: the limit is tmax for every query)."""
-    return (ray.tmax >= ray.tmin) & (visit_node(tab, ray, jnp.asarray(ROOT, jnp.int32), ray.tmax).m == 0)
+    ray, root = rooted(ray)
+    return (ray.tmax >= ray.tmin) & (visit_node(tab, ray, root, ray.tmax).m == 0)
 
 
 class Query(NamedTuple):
@@ -223,10 +217,6 @@ def leaf_candidate(tab: Tables, ray, ref, t_limit, max_leaf: int, intersector: s
     one per row of the leaf (rows past its count are masked), folded in row order."""
     first, count = decode_leaf(ref)
     tris, prims = tab.triangles.block(first, max_leaf)
-    if not isinstance(tris, list):  # the compact layout: arrays [max_leaf]
-        t, u, v = intersect.triangles(ray, tris, intersector)
-        valid = (jnp.arange(max_leaf) < count) & (t <= t_limit)
-        return intersect.closest_of(t, prims, u, v, valid), jnp.sum(valid & (t < jnp.inf)).astype(jnp.int32)
     valid = [j < count for j in range(max_leaf)]
     hits = intersect.triangles(ray, tris, intersector)
     best = intersect.no_hit(ray.dtype, jnp.shape(ray.tmin))

@@ -177,12 +177,26 @@ def program(fun=None, **jit_kwargs):
 
 
 @program(static_argnames=("algorithm", "k", "cull", "intersector", "query", "stats", "record",
-                          "lanes"))
-def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, stats, record, lanes):
+                          "lanes", "iterations"))
+def _trace(bvh, o, d, tmin, tmax, roots=None, *, algorithm, k, cull, intersector, query, stats,
+           record, lanes, iterations=None):
+    """The traversal program. ``roots`` (optional, int32 of the rays' leading shape): each ray's
+    root node row, for a forest (many trees in one BVH's arrays, :class:`trail.visit.Rooted`),
+    with ``iterations`` one tree's iteration cap; None: every ray starts at the root."""
     lead = o.shape[:-1]
     flat = [x.reshape(-1, 3) for x in (o, d)] + [x.reshape(-1) for x in (tmin, tmax)]
     dt = flat[0].dtype
+    if roots is None:
+        make_ray = intersect.make_ray
+    else:
+        flat.append(roots.reshape(-1).astype(jnp.int32))
+
+        def make_ray(o1, d1, tmin1, tmax1, root1):
+            return visit.Rooted(intersect.make_ray(o1, d1, tmin1, tmax1), root1)
     if algorithm == "brute":
+        if roots is not None:
+            raise ValueError("brute force has no tree: it takes no roots")
+
         def one(o1, d1, tmin1, tmax1):
             ray = intersect.make_ray(o1, d1, tmin1, tmax1)
             return full_stack.Trace(visit.Query(brute.trace(bvh, ray, intersector=intersector),
@@ -191,14 +205,14 @@ def _trace(bvh, o, d, tmin, tmax, *, algorithm, k, cull, intersector, query, sta
     else:
         if algorithm == "full":
             kern = full_stack.kernel(bvh, cull=cull, intersector=intersector, query=query,
-                                     record=record, dtype=dt)
+                                     record=record, iterations=iterations, dtype=dt)
         else:
             kern = restart.kernel(bvh, capacity=k, cull=cull, intersector=intersector,
-                                  query=query, record=record, dtype=dt)
+                                  query=query, record=record, iterations=iterations, dtype=dt)
         if lanes == 0:  # _run sets 0 when the call has no more rays than lanes
-            tr = jax.vmap(lambda *r: lanes_.run_one(kern, intersect.make_ray(*r)))(*flat)
+            tr = jax.vmap(lambda *r: lanes_.run_one(kern, make_ray(*r)))(*flat)
         else:
-            tr = lanes_.run_pool(kern, intersect.make_ray, tuple(flat), lanes)
+            tr = lanes_.run_pool(kern, make_ray, tuple(flat), lanes)
     best = tr.query.best
     miss = best.t == jnp.inf
     res = Hit(
@@ -238,16 +252,22 @@ def _run(bvh, origins, directions, tmin, tmax, *, algorithm, k=0, cull="none",
     return derivatives.hit(trace, bvh, o, d, t0, t1)  # differentiable in o, d and bvh.tri
 
 
-def _bucketed(bvh, o, d, t0, t1, *, lanes, **static):
+def _bucketed(bvh, o, d, t0, t1, roots=None, *, lanes, **static):
     """:func:`_trace` on rays padded into their bucket (concrete rays; traced ones, or any ray
-    of a traced BVH, are traced as they are: the caller's program fixes the shapes)."""
+    of a traced BVH, are traced as they are: the caller's program fixes the shapes).
+    ``roots``: see :func:`_trace` (padded rays start at row 0)."""
     if buckets.is_traced(bvh):
         unpad = lambda res: res  # noqa: E731
     else:
+        r = int(np.prod(o.shape[:-1], dtype=np.int64))
         (o, d, t0, t1), unpad = buckets.rays(o, d, t0, t1)
+        if roots is not None and not buckets.is_traced(roots):
+            flat = np.zeros(o.shape[0], np.int32)
+            flat[:r] = np.asarray(roots, np.int32).reshape(r)
+            roots = jax.device_put(flat)
     if int(np.prod(o.shape[:-1])) <= lanes:
         lanes = 0  # one lockstep call either way: one compile, not two
-    return unpad(_trace(bvh, o, d, t0, t1, lanes=lanes, **static))
+    return unpad(_trace(bvh, o, d, t0, t1, roots, lanes=lanes, **static))
 
 
 def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None, tmax=None,

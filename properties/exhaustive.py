@@ -98,7 +98,8 @@ Theorems checked per configuration (see :func:`check`)
 - ``visit_sets`` (closest-hit queries): R(k) tests no leaf twice; leaves(F+cull) ⊆ leaves(R(k))
   ⊆ leaves(F) and R(k)'s leaf order is a subsequence of F's, for every culling variant.
 - ``fixed_interval`` (any-hit and all-hits queries, nothing shrinks the interval): R(k) visits
-  exactly F's leaves in F's order (F+cull too), returns the same hit, counts the same hits.
+  exactly F's leaves in F's order (F+cull too), returns the same hit, counts the same hits, and
+  F's all-hits count is brute force's number of triangles hit (each crossing counted once).
 - ``no_restart`` (k >= F's deepest stack use): R(k) never restarts and matches F step for step,
   leaf for leaf (cull "distance": F+cull), for every query kind.
 - ``termination``: no traversal reaches its iteration cap, R(k) holds at most k entries (never
@@ -130,8 +131,8 @@ import numpy as np
 
 from properties import reported as P
 from properties.reported import Runs
-from trail.api import COMPILER_OPTIONS
 from trail import full_stack, intersect, restart
+from trail.visit import ALL
 from trail.bvh import BVH, LEAF as K_LEAF, NODE as K_NODE, MAX_WIDTH, MIN_WIDTH
 
 # ------------------------------------------------------------------------------------ bounds
@@ -602,38 +603,161 @@ class Results(NamedTuple):
 
 
 class KernelTraversal:
-    """The real kernels (trail.restart, trail.full_stack, trail.intersect's leaf test over all
-    triangles as brute force), one compiled program per bucket, vmapped over the stacked BVHs
-    and, inside, over every (k, cull, query) with N, k, cull and query traced (as in
-    properties.harness). ``chunk`` configurations run per call (the last call is padded).
+    """trail's own traversals as the public functions run them: every configuration of a batch
+    is one tree of a *forest* (the batch's trees side by side in one BVH's arrays, each ray
+    starting at its own tree's root, :class:`trail.visit.Rooted`), traced by
+    :func:`trail.api._trace` (the program behind ``closest_hit``, ``any_hit`` and ``all_hits``:
+    buckets and padding, ``lanes`` persistent lanes with refills, the root-miss shortcut, leaf
+    lanes in batches and the exact edge functions' cond) with every setting static: one program
+    per (width, k, cull, query) for R(k), capacity k (0 for R(0)), and per (cull, query) for F.
+    Brute force is the oracle's own program (every triangle of the tree, vmapped over the
+    trees). ``chunk`` configurations run per call (the last call is padded with copies of the
+    first), ``lanes`` of them in flight.
 
     Any object with ``__call__(batch, bucket, ks) -> Results`` can take its place in
     :func:`prove` (another implementation of the traversals)."""
 
-    def __init__(self, chunk: int = 1024, label: Optional[str] = None):
+    def __init__(self, chunk: int = 4096, label: Optional[str] = None, lanes: int = 1024,
+                 culls: Sequence[str] = None, queries: Sequence[str] = None):
         if int(chunk) < 1:
             raise ValueError(f"chunk={chunk} must be >= 1 (configurations per compiled call)")
+        if int(lanes) < 1:
+            raise ValueError(f"lanes={lanes} must be >= 1")
+        culls = CULLS if culls is None else tuple(culls)
+        queries = QUERIES if queries is None else tuple(queries)
+        if "none" not in culls or "closest" not in queries or not set(culls) <= set(CULLS) \
+                or not set(queries) <= set(QUERIES):
+            raise ValueError(f"culls={culls}, queries={queries}: subsets of {CULLS} and {QUERIES} "
+                             "holding 'none' and 'closest'")
         self.chunk = int(chunk)
+        self.lanes = int(lanes)
         self.label = label
+        self.declared = np.array([[c in culls and q in queries for q in QUERIES] for c in CULLS])
 
     def __call__(self, batch: Batch, bucket: Bucket, ks: Sequence[int]) -> Results:
         from properties import harness
 
         label = harness._VARIANT[0] if self.label is None else self.label
         n = len(batch.width)
-        # every tree exactly as wide as the bucket: N is a constant of the program (the
-        # production path); otherwise N is traced, as in properties.harness
-        static_width = bool((np.asarray(batch.width) == bucket.width).all())
+        if not (np.asarray(batch.width) == bucket.width).all():
+            raise ValueError("every tree of a batch must be as wide as its bucket "
+                             "(prove() groups the shapes by width)")
         out = []
         for start in range(0, n, self.chunk):
             idx = np.arange(start, min(n, start + self.chunk))
             part = take(batch, np.concatenate([idx, np.zeros(self.chunk - len(idx), np.int64)]))
-            res = _program(part.lo, part.hi, part.kind, part.index, part.count, part.tri,
-                           part.prim, part.width, ks=tuple(ks), bucket=bucket, label=label,
-                           static_width=static_width)
-            out.append(_to_numpy(res, len(idx)))
+            out.append(_trace_forest(part, bucket, tuple(ks), len(idx), self.lanes, label,
+                                     self.declared))
         return Results(*(Runs(*(np.concatenate([getattr(getattr(o, r), f) for o in out])
                                 for f in Runs._fields)) for r in Results._fields))
+
+
+def forest(batch: Batch, bucket: Bucket):
+    """The batch's trees as one BVH (tree b's node rows at b M ..., its triangle rows at b P ...,
+    its child references offset to match), each tree's root row, and each tree's first
+    triangle row (what its leaf ids are offset by)."""
+    from trail.bvh import BVH as _BVH
+
+    b, m, w = batch.kind.shape
+    p = batch.tri.shape[1]
+    tree = np.arange(b, dtype=np.int64)[:, None, None]
+    index = np.where(batch.kind == K_NODE, batch.index + tree * m,
+                     np.where(batch.kind == K_LEAF, batch.index + tree * p, batch.index))
+    bvh = _BVH(jnp.asarray(batch.lo.reshape(b * m, w, 3)), jnp.asarray(batch.hi.reshape(b * m, w, 3)),
+               jnp.asarray(batch.kind.reshape(b * m, w)), jnp.asarray(index.reshape(b * m, w).astype(np.int32)),
+               jnp.asarray(batch.count.reshape(b * m, w)), jnp.asarray(batch.tri.reshape(b * p, 3, 3)),
+               jnp.asarray(batch.prim.reshape(b * p)), width=w, depth=bucket.depth,
+               max_leaf=bucket.max_leaf)
+    return bvh, (np.arange(b) * m).astype(np.int32), (np.arange(b) * p).astype(np.int32)
+
+
+class _Tree(NamedTuple):  # what the iteration caps read of one tree of the bucket
+    num_nodes: int
+    width: int
+    depth: int
+
+
+def _trace_forest(part: Batch, bucket: Bucket, ks: tuple, n: int, lanes: int, label,
+                  declared) -> Results:
+    """One chunk through the public program: brute force, F (cull none, distance x query) and
+    R(k) (k x cull x query), the ``declared`` [cull, query] variants (the others blank: not
+    run, not judged); results per tree, leaf ids in the tree's own triangle rows."""
+    from trail import api, buckets
+
+    bvh, roots, first_row = forest(part, bucket)
+    bvh = buckets.bucket(bvh)
+    b = len(roots)
+    o = np.broadcast_to(ORIGIN, (b, 3)).copy()
+    d = np.broadcast_to(DIRECTION, (b, 3)).copy()
+    t0, t1 = np.zeros(b, np.float32), np.full(b, np.inf, np.float32)
+    one = _Tree(bucket.nodes, bucket.width, bucket.depth)
+    brute, brute_hits = _brute(part.tri, part.prim, label=label)
+
+    def run(algorithm, **config):
+        ci = 1 if config["cull"] is True else CULLS.index("none" if config["cull"] is False else config["cull"])
+        if not declared[ci, QUERIES.index(config["query"])]:
+            return Runs(**_blank((n,), bucket.record, np.float32))  # the kernels' dtype
+        cap = (full_stack if algorithm == "full" else restart).iteration_cap(one)
+        hit = api._bucketed(bvh, o, d, t0, t1, roots, lanes=lanes, algorithm=algorithm,
+                            intersector="watertight", stats=True, record=bucket.record,
+                            iterations=cap, **config)
+        return _runs_of(hit, n, first_row[:n], config["query"])
+
+    full = [[run("full", k=0, cull=c, query=q) for q in QUERIES] for c in (False, True)]
+    rs = [[[run("restart", k=int(k), cull=c, query=q) for q in QUERIES] for c in CULLS] for k in ks]
+    return Results(_brute_runs(brute, brute_hits, n), _stacked(full), _stacked(rs))
+
+
+def _stacked(nested) -> Runs:
+    """Nested lists of Runs [B] (any depth) as one Runs [B, ...] (the lists' axes after B)."""
+    def arr(node, f):
+        if isinstance(node, Runs):
+            return getattr(node, f)
+        return np.stack([arr(x, f) for x in node], axis=1)
+    return Runs(*(arr(nested, f) for f in Runs._fields))
+
+
+def _runs_of(hit, n, first_row, query) -> Runs:
+    """A public :class:`trail.Hit` (stats and record on) of the first n rays as Runs; leaf ids
+    back in each tree's own rows. ``n_hits`` is reported by the all-hits query alone (the
+    public functions return it for that query only)."""
+    s = hit.stats
+    leaves = np.asarray(hit.record.leaves)[:n]
+    leaves = np.where(leaves >= 0, leaves - first_row[:, None], leaves).astype(np.int32)
+    bits = P.EVERY if query == ALL else np.uint8(P.EVERY & ~P.BIT["n_hits"])
+    z = np.zeros(n, np.int32)
+    return Runs(np.asarray(hit.t)[:n], np.asarray(hit.prim)[:n], np.asarray(hit.u)[:n],
+                np.asarray(hit.v)[:n], np.asarray(hit.n_hits)[:n] if query == ALL else z,
+                leaves, np.asarray(hit.record.n)[:n], np.asarray(s.steps)[:n],
+                np.asarray(s.restarts)[:n], np.asarray(s.max_stack)[:n],
+                np.asarray(s.exhausted)[:n], np.full(n, bits, np.uint8))
+
+
+def _brute_runs(best, hits, n) -> Runs:
+    z = np.zeros(n, np.int32)
+    t = np.asarray(best.t)[:n]
+    miss = t == np.inf
+    return Runs(t, np.where(miss, -1, np.asarray(best.prim)[:n]).astype(np.int32),
+                np.where(miss, 0, np.asarray(best.u)[:n]), np.where(miss, 0, np.asarray(best.v)[:n]),
+                np.asarray(hits)[:n].astype(np.int32), np.zeros((n, 0), np.int32), z, z, z, z,
+                z.astype(bool), np.full(n, P.BIT["u"] | P.BIT["v"] | P.BIT["n_hits"], np.uint8))
+    # (t, prim, u, v and the number of triangles hit in [0, inf))
+
+
+@functools.partial(jax.jit, static_argnames=("label",))
+def _brute(tri, prim, *, label):
+    """Brute force, the oracle: every triangle row of each tree against the one ray (the
+    triangle test of trail.intersect over arrays [P, 3, 3], no BVH). ``label`` only names the
+    compile (a planted fault compiles under its own, see properties.harness.compiled_as)."""
+    del label
+
+    def one(tri, prim):
+        ray = intersect.make_ray(jnp.asarray(ORIGIN), jnp.asarray(DIRECTION), jnp.float32(0),
+                                 jnp.float32(jnp.inf))
+        p = tri.shape[0]
+        return intersect.test_leaf(ray, tri, prim, 0, p, p, ray.tmax, "watertight")
+
+    return jax.vmap(one)(tri, prim)
 
 
 class ProtocolTraversal:
@@ -688,12 +812,14 @@ class ProtocolTraversal:
                 for ki, k in enumerate(ks):
                     _put(rs, (i, ki, ci, qi), protocol.run(self.impl, arrays, rays, k=int(k), cull=c, query=q))
         brute = {f: x[:, 0, 0] for f, x in full.items()}
+        # its F's closest-hit run stands in for brute force: no count of every triangle hit
+        brute["reported"] = brute["reported"] & ~P.BIT["n_hits"]
         return Results(Runs(**brute), Runs(**full), Runs(**rs))
 
 
-def _blank(shape, cap) -> dict:
+def _blank(shape, cap, dtype=np.float64) -> dict:
     """Arrays for the results of ``shape`` traversals: nothing reported, empty records."""
-    out = {f: np.zeros(shape, np.float64) for f in ("t", "u", "v")}
+    out = {f: np.zeros(shape, dtype) for f in ("t", "u", "v")}
     out.update({f: np.zeros(shape, np.int32) for f in ("prim", "n_hits", "n_leaves", "steps",
                                                        "restarts", "max_stack")})
     out["exhausted"] = np.zeros(shape, bool)
@@ -717,65 +843,6 @@ def _put(runs: dict, at, r) -> None:
     runs["n_leaves"][at] = n  # more than the record holds: check() reads it as an overflow
     m = min(n, runs["leaves"].shape[-1], r.leaves.shape[1])
     runs["leaves"][at][:m] = r.leaves[0, :m]
-
-
-def _to_numpy(res, n) -> Results:
-    def runs(tr, brute=False):
-        if brute:
-            best = tr
-            z = np.zeros(np.shape(best.t)[:1], np.int32)[:n]
-            t = np.asarray(best.t)[:n]
-            miss = t == np.inf
-            return Runs(t, np.where(miss, -1, np.asarray(best.prim)[:n]).astype(np.int32),
-                        np.where(miss, 0, np.asarray(best.u)[:n]), np.where(miss, 0, np.asarray(best.v)[:n]),
-                        z, np.zeros((len(z), 0), np.int32), z, z, z, z, z.astype(bool),
-                        np.full(len(z), P.BIT["u"] | P.BIT["v"], np.uint8))  # (t, prim, u, v)
-        best = tr.query.best
-        t = np.asarray(best.t)[:n]
-        miss = t == np.inf
-        s = tr.stats
-        return Runs(t, np.where(miss, -1, np.asarray(best.prim)[:n]).astype(np.int32),
-                    np.where(miss, 0, np.asarray(best.u)[:n]), np.where(miss, 0, np.asarray(best.v)[:n]),
-                    np.asarray(tr.query.n_hits)[:n], np.asarray(tr.record.leaves)[:n],
-                    np.asarray(tr.record.n)[:n], np.asarray(s.steps)[:n],
-                    np.asarray(s.restarts)[:n], np.asarray(s.max_stack)[:n],
-                    np.asarray(s.exhausted)[:n], np.full(t.shape, P.EVERY, np.uint8))
-    brute, full, restart = res
-    return Results(runs(brute, True), runs(full), runs(restart))
-
-
-@functools.partial(jax.jit, static_argnames=("ks", "bucket", "label", "static_width"),
-                   compiler_options=COMPILER_OPTIONS)
-def _program(lo, hi, kind, index, count, tri, prim, width, *, ks, bucket, label, static_width=False):
-    """``label`` only names the compile (a planted fault compiles under its own, see
-    properties.harness.compiled_as). ``static_width``: every tree is ``bucket.width`` wide, and
-    R(k)'s trail takes N from the BVH (a constant) instead of the traced ``width``."""
-    del label
-    nk = len(ks)
-    r_k = jnp.repeat(jnp.asarray(ks, jnp.int32), 9)
-    r_cull = jnp.tile(jnp.repeat(jnp.arange(3, dtype=jnp.int32), 3), nk)
-    r_query = jnp.tile(jnp.arange(3, dtype=jnp.int32), 3 * nk)
-    f_cull = jnp.repeat(jnp.asarray([False, True]), 3)
-    f_query = jnp.tile(jnp.arange(3, dtype=jnp.int32), 2)
-
-    def one(lo, hi, kind, index, count, tri, prim, width):
-        bvh = BVH(lo, hi, kind, index, count, tri, prim, width=bucket.width, depth=bucket.depth,
-                  max_leaf=bucket.max_leaf)
-        ray = intersect.make_ray(jnp.asarray(ORIGIN), jnp.asarray(DIRECTION), jnp.float32(0),
-                                 jnp.float32(jnp.inf))
-        p = tri.shape[0]
-        brute, _ = intersect.test_leaf(ray, tri, prim, 0, p, p, ray.tmax, "watertight")
-        full = jax.vmap(lambda c, q: full_stack.trace(
-            bvh, ray, cull=c, intersector="watertight", query=q, record=bucket.record))(f_cull, f_query)
-        rs = jax.vmap(lambda k, c, q: restart.trace(
-            bvh, ray, capacity=max(ks), k=k, width=None if static_width else width, cull=c,
-            intersector="watertight",
-            query=q, record=bucket.record))(r_k, r_cull, r_query)
-        full = jax.tree_util.tree_map(lambda x: x.reshape((2, 3) + x.shape[1:]), full)
-        rs = jax.tree_util.tree_map(lambda x: x.reshape((nk, 3, 3) + x.shape[1:]), rs)
-        return brute, full, rs
-
-    return jax.vmap(one)(lo, hi, kind, index, count, tri, prim, width)
 
 
 # ------------------------------------------------------------------------------------ theorems
@@ -903,6 +970,8 @@ def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False
             bad_f |= P.record_differs(fcq, fq) | P.hit_differs(fcq, fq, bits=True) | P.count_differs(fcq, fq)
     if dec[0, 1] and dec[0, 2]:
         bad_f |= P.occlusion_differs(_at(F, every, 0, 1), _at(F, every, 0, 2))
+    if dec[0, 2]:  # every triangle hit in [0, inf) counted once: F's all-hits count = brute force's
+        bad_f |= P.count_differs(_at(F, every, 0, 2), brute)
     out["fixed_interval"] = bad | per_config(bad_f)
 
     # enough stack: k >= F's deepest stack use -> no restart, same steps and leaves
@@ -1297,7 +1366,7 @@ def add_arguments(p):
                    help="go on after the first failing batch (the first counterexample of every theorem)")
     p.add_argument("--limit", type=number(int, least=1), default=None,
                    help="stop after the tree shape whose configurations reach this many (>= 1)")
-    p.add_argument("--chunk", type=number(int, least=1), default=1024,
+    p.add_argument("--chunk", type=number(int, least=1), default=4096,
                    help="configurations per compiled call")
     p.add_argument("--workers", type=number(int, least=1), default=1,
                    help="processes (one per core): the batches split between them, each compiles "

@@ -44,6 +44,7 @@ RECORD = 64  # visit-record capacity; properties only judge rays whose record di
 NODE_BUCKETS = (32, 256)
 TRIANGLE_BUCKETS = (64,)
 DEPTH_BUCKETS = (16, 256)
+LEAF_BUCKETS = (4, 16)  # triangles per leaf: generated trees hold <= 4 (strategies' default)
 
 
 def _bucket_of(n: int, buckets) -> int:
@@ -69,21 +70,21 @@ def _depth_bucket(bvh: BVH) -> int:
     return DEPTH_BUCKETS[0] if _small(bvh) else _bucket_of(max(bvh.depth, DEPTH_BUCKETS[1]), DEPTH_BUCKETS)
 
 
-@program(static_argnames=("algorithm", "intersector", "record", "depth", "variant"))
+@program(static_argnames=("algorithm", "intersector", "record", "depth", "max_leaf", "variant"))
 def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, cull, query, *,
-         algorithm, intersector, record, depth, variant):
+         algorithm, intersector, record, depth, max_leaf, variant):
     """cull: traced index into restart.CULLS; query: traced index into visit.QUERIES.
     ``variant`` only labels the compile cache: tests that plant a fault by monkeypatching a
     kernel function run under their own label, so the real kernels' compiles stay cached."""
     bvh = BVH(lo, hi, kind, index, count, tri, prim, width=MAX_WIDTH, depth=depth,
-              max_leaf=16)
+              max_leaf=max_leaf)
 
     def one(o1, d1, t0, t1):
         ray = intersect.make_ray(o1, d1, t0, t1)
         if algorithm == "brute":
             best = brute.trace(bvh, ray, intersector=intersector)
-            z = jnp.asarray(0, jnp.int32)
-            return full_stack.Trace(visit.Query(best, z), visit.zero_stats(), visit.empty_record(record))
+            n = brute.count(bvh, ray, intersector=intersector)  # the all-hits count it implies
+            return full_stack.Trace(visit.Query(best, n), visit.zero_stats(), visit.empty_record(record))
         if algorithm == "full":
             return full_stack.trace(bvh, ray, cull=cull == CULLS.index("distance"), intersector=intersector,
                                     query=query, record=record)
@@ -115,7 +116,7 @@ def trace(bvh: BVH, origins, directions, *, algorithm: str, width: int | None = 
               jnp.asarray(CULLS.index(cull), jnp.int32), jnp.asarray(visit.QUERIES.index(query), jnp.int32),
               algorithm=algorithm, intersector=intersector, record=record,
               variant=_VARIANT[0] if variant is None else variant,
-              depth=_depth_bucket(bvh))
+              depth=_depth_bucket(bvh), max_leaf=_bucket_of(bvh.max_leaf, LEAF_BUCKETS))
     tr = jax.tree_util.tree_map(lambda x: np.asarray(x)[:r], tr)
     best = tr.query.best
     miss = best.t == np.inf
@@ -133,13 +134,21 @@ def compiled_as(label: str):
     """Compile (and cache) every traversal in this block under ``label``: for tests that plant
     a fault by monkeypatching a kernel function, so the real kernels' compiles are neither
     reused for the fault nor poisoned by it (a fault in shared code such as the box test is in
-    F too; brute force, which shares only the triangle test, still tells)."""
+    F too; brute force, which shares only the triangle test, still tells). The harness's
+    programs take the label as a static argument; the public program (which the prover runs)
+    has none, so its in-memory caches are cleared on entry and on exit: inside, it is traced
+    afresh, with the fault; after, afresh without it. (JAX's persistent cache keys a program
+    by its HLO, so a fault's program is never served for the real one.)"""
+    from trail import api
+
     old = _VARIANT[0]
     _VARIANT[0] = label
+    api._trace.clear_cache()
     try:
         yield
     finally:
         _VARIANT[0] = old
+        api._trace.clear_cache()
 
 
 def compile_count() -> int:

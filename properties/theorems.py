@@ -190,8 +190,9 @@ def no_leaf_twice_and_visit_sets(case: Case, impl=None):
 
 def fixed_interval_same_visits(case: Case, impl=None):
     """Theorem 2 (fixed interval). For all-hits queries (nothing shrinks the interval) R(k)
-    visits exactly F's leaves in F's order and counts the same hits; any-hit queries return
-    the same hit as F.
+    visits exactly F's leaves in F's order and counts the same hits, and (trail's own
+    traversals) F counts brute force's number of triangles hit; any-hit queries return the
+    same hit as F.
 
     For an implementation: its own R(k) against its own F, for the queries it declares (hit
     counts, and any-hit occlusion against the all-hits count, where ``n_hits`` is reported; u,
@@ -208,6 +209,13 @@ def fixed_interval_same_visits(case: Case, impl=None):
         r = _trace(case, impl, k=case.k, query="all")
         _assert_none(P.count_differs(P.runs_of(r), P.runs_of(f)), case,
                      lambda i: f"{_name(impl, case.k, query='all')} counts {r.n_hits[i]} hits, F {f.n_hits[i]}")
+        own = _impl(impl)
+        if isinstance(own, harness.Trail):  # trail's own: F's count is brute force's
+            b = _run(case, "brute", intersector=own.intersector)
+            bad = f.n_hits != b.n_hits
+            assert not bad.any(), (
+                f"ray {int(np.flatnonzero(bad)[0])}: all-hits F counts {f.n_hits[bad][0]} hits, "
+                f"brute force {b.n_hits[bad][0]} triangles hit\n{case.describe()}")
         for i in range(len(f.t)):
             if _recorded(f, i):
                 assert _recorded(r, i) and _seq(r, i) == _seq(f, i), (

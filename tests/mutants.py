@@ -60,9 +60,6 @@ def no_slot_tiebreak():
     """Children are sorted by entry distance only: equal distances get equal ranks."""
     def make(orig):
         def ranks(t_entry, hit):
-            if not isinstance(t_entry, list):  # the compact layout: arrays [N]
-                before = t_entry[None, :] < t_entry[:, None]
-                return jnp.sum(before & hit[None, :], axis=1).astype(jnp.int32), jnp.sum(hit).astype(jnp.int32)
             rank = [sum(((tj < ti) & hj).astype(jnp.int32) for tj, hj in zip(t_entry, hit)) for ti in t_entry]
             return rank, sum(h.astype(jnp.int32) for h in hit)
         return ranks
@@ -75,14 +72,9 @@ def empty_slot_hit_by_axis_rays():
         def visit_node(tab, ray, node, t_limit):
             v = orig(tab, ray, node, t_limit)
             axis = (ray.dir[0] == 0) | (ray.dir[1] == 0) | (ray.dir[2] == 0)
-            if not isinstance(v.hit, list):  # the compact layout: arrays [N]
-                extra = (v.refs == 0) & axis  # ref 0: an EMPTY slot
-                hit = v.hit | extra
-                t_entry = jnp.where(extra, jnp.zeros_like(v.t_entry), v.t_entry)
-            else:
-                extra = [(r == 0) & axis for r in v.refs]
-                hit = [h | x for h, x in zip(v.hit, extra)]
-                t_entry = [jnp.where(x, jnp.zeros_like(t), t) for t, x in zip(v.t_entry, extra)]
+            extra = [(r == 0) & axis for r in v.refs]  # ref 0: an EMPTY slot
+            hit = [h | x for h, x in zip(v.hit, extra)]
+            t_entry = [jnp.where(x, jnp.zeros_like(t), t) for t, x in zip(v.t_entry, extra)]
             rank, m = order.ranks(t_entry, hit)
             return v._replace(t_entry=t_entry, hit=hit, rank=rank, m=m)
         return visit_node
@@ -95,6 +87,27 @@ def sentinel_read_as_last_child():
     return patched(restart_trail, "deeper_zero", lambda orig: lambda trail, lay, level: jnp.asarray(False))
 
 
+def leaf_fold_one_row_past_count():
+    """The per-slot leaf fold tests one triangle row past the leaf's count (``j <= count``):
+    the extra row is a real triangle (the next leaf's) or padding, so closest hits mostly stay
+    right, but all-hits counts go wrong."""
+    def make(orig):
+        def leaf_candidate(tab, ray, ref, t_limit, max_leaf, intersector):
+            first, count = visit.decode_leaf(ref)
+            tris, prims = tab.triangles.block(first, max_leaf)
+            hits = intersect.triangles(ray, tris, intersector)
+            best = intersect.no_hit(ray.dtype, jnp.shape(ray.tmin))
+            n = jnp.zeros(jnp.shape(ray.tmin), jnp.int32)
+            for j, ((t, u, v), prim) in enumerate(zip(hits, prims)):
+                ok = (j <= count) & (t <= t_limit) & (t < jnp.inf)
+                best = intersect.merge(best, intersect.Best(jnp.where(ok, t, jnp.inf),
+                                                            jnp.where(ok, prim, intersect.INT_MAX), u, v))
+                n = n + ok.astype(jnp.int32)
+            return best, n
+        return leaf_candidate
+    return patched(visit, "leaf_candidate", make)
+
+
 MUTANTS = {
     "no_last_child_bit": no_last_child_bit,
     "wrong_level_on_pop": wrong_level_on_pop,
@@ -103,12 +116,15 @@ MUTANTS = {
     "no_slot_tiebreak": no_slot_tiebreak,
     "empty_slot_hit_by_axis_rays": empty_slot_hit_by_axis_rays,
     "sentinel_read_as_last_child": sentinel_read_as_last_child,
+    "leaf_fold_one_row_past_count": leaf_fold_one_row_past_count,
 }
 
 # Which hunt catches each fault of MUTANTS under CI=true (each once; TRAIL_LONG=1 runs both):
-# these by the prover (tests/test_exhaustive.py; the single-sentinel flaw in its repro test), the
-# others by Hypothesis (tests/test_mutants.py). The prover's need N = 2 only.
-PROVED_IN_CI = ("sentinel_read_as_last_child", "strict_cull", "wrong_level_on_pop")
+# these by the prover (tests/test_exhaustive.py; the single-sentinel flaw in its repro test, the
+# leaf fold in its own test, at bounds with two triangles per leaf), the others by Hypothesis
+# (tests/test_mutants.py). The prover's need N = 2 only.
+PROVED_IN_CI = ("sentinel_read_as_last_child", "strict_cull", "wrong_level_on_pop",
+                "leaf_fold_one_row_past_count")
 
 
 # ---------------------------------------------------------------- a fault in another implementation

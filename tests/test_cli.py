@@ -5,6 +5,7 @@ that checked nothing fails (exit 1) instead of passing."""
 from __future__ import annotations
 
 import json
+import pathlib
 
 import pytest
 
@@ -125,3 +126,26 @@ def test_a_fuzz_target_that_ran_no_example_fails(tmp_path, capsys):
     rc = main(["fuzz", "--minutes", "1e-9", "--workers", "0", "--properties", "terminates_within_bound",
                "--sources", "generated", "--database", "none", "--jax-cache", "none", "--out", str(tmp_path)])
     assert rc == 1 and "NOT RUN terminates_within_bound@generated" in capsys.readouterr().out
+
+
+def test_the_readmes_first_command_exits_0(tmp_path):
+    """The README's main job, `trail check --examples 25`, as a user runs it (the installed
+    `trail` command, a fresh process), every property in the command's own mode, with fewer
+    examples: exit status 0, every property in its table, no failure."""
+    import re
+    import shutil
+    import subprocess
+    import sys
+
+    from properties import runner
+
+    readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert "trail check --examples 25" in readme  # the command this test stands for
+    exe = shutil.which("trail") or shutil.which("trail", path=str(pathlib.Path(sys.executable).parent))
+    assert exe, "the `trail` command is not installed (pip install -e .)"
+    out = subprocess.run([exe, "check", "--examples", "2", "--seed", "1"], capture_output=True,
+                         text=True, timeout=1500)
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-4000:]
+    for name in runner.ALL:
+        assert re.search(rf"^{name}\s", out.stdout, re.M), f"{name} missing from the table"
+    assert re.search(r"\b0 failures\b", out.stdout), out.stdout[-2000:]

@@ -260,27 +260,41 @@ def test_real_kernels_pass_and_the_checks_can_fail():
     assert X.check(bad, batch, CI.ks)["visit_sets"][i, 0, 0, 0]
 
 
-def test_one_program_per_width_gives_the_traced_width_programs_bits():
-    """trail prove runs each width in its own bucket, N a constant of the program (trail's own
-    traversals' path); the harness traces N over trees padded to the widest. Every width-2
-    configuration of the tiny bounds gives the same results in both, field for field (t, u, v
-    as bits), except where a cap would differ (none is reached)."""
-    b2, wide = X.bucket_of(TINY, 2), X.bucket_of(TINY)
-    assert (b2.width, wide.width) == (2, 3) and b2.nodes <= wide.nodes
-    shapes = [s for s in X.shapes(TINY) if len(s) == 2]
-    geos = [X.geometries(X.layout(s).skeleton, TINY.values, TINY.prim_orders) for s in shapes]
-    static, traced = (X.KernelTraversal()(X.concat([X.realise(s, g, TINY.values, bk) for s, g in zip(shapes, geos)]),
-                                          bk, TINY.ks) for bk in (b2, wide))
-    n = sum(len(g.order) for g in geos)
-    assert n > 1000
-    for which in X.Results._fields:
-        a, b = getattr(static, which), getattr(traced, which)
-        for f in X.Runs._fields:
-            x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
-            if x.dtype == np.float32:
-                x, y = bits_of(x), bits_of(y)
-            assert x.shape[0] == n and np.array_equal(x, y), (which, f)
-    assert not static.restart.exhausted.any() and static.restart.restarts.any()
+def test_the_forest_gives_the_harness_drivers_bits():
+    """trail prove runs each batch as a forest through the public program (each tree its own
+    root, every setting static); the harness runs one tree at a time, width, k, cull and query
+    traced over a 16-wide padding. The same body, two drivers: on a sample of configurations of
+    both widths every field agrees (t, u, v as bits; leaf ids in the tree's own rows)."""
+    for width in (2, 3):
+        bk = X.bucket_of(TINY, width)
+        shapes = [s for s in X.shapes(TINY) if len(s) == width][::7][:6]
+        picked = []
+        for s in shapes:
+            g = X.geometries(X.layout(s).skeleton, TINY.values, TINY.prim_orders)
+            picked += [(s, g, j) for j in range(0, len(g.order), max(1, len(g.order) // 4))]
+        batch = X.concat([X.realise(s, X.Geometry(*(x[j:j + 1] for x in g)), TINY.values, bk)
+                          for s, g, j in picked])
+        res = X.KernelTraversal()(batch, bk, TINY.ks)
+        assert len(picked) >= 20
+        for i, (s, g, j) in enumerate(picked):
+            case = X.case_of(s, g.entries[j], g.hits[j], int(g.order[j]), 0, TINY.values)
+            runs = [("full", X._at(res.full, i, c, q), dict(algorithm="full", cull=cull, query=query))
+                    for c, cull in enumerate(("none", "distance")) for q, query in enumerate(X.QUERIES)]
+            runs += [("restart", X._at(res.restart, i, ki, c, q),
+                      dict(algorithm="restart", k=int(k), cull=cull, query=query))
+                     for ki, k in enumerate(TINY.ks) for c, cull in enumerate(X.CULLS)
+                     for q, query in enumerate(X.QUERIES)]
+            for which, got, kw in runs:
+                want = harness.trace(case.bvh, case.origins, case.directions, record=bk.record, **kw)
+                where = (s, j, kw)
+                assert bits_of(got.t) == bits_of(want.t[0]) and got.prim == want.prim[0], where
+                assert bits_of(got.u) == bits_of(want.u[0]) and bits_of(got.v) == bits_of(want.v[0]), where
+                for f in ("steps", "restarts", "max_stack", "exhausted"):
+                    assert getattr(got, f) == getattr(want.stats, f)[0], (where, f)
+                assert got.n_leaves == want.n_leaves[0], where
+                assert list(got.leaves) == list(want.leaves[0]), where
+                if kw["query"] == "all":
+                    assert got.n_hits == want.n_hits[0], where
     with pytest.raises(ValueError, match="width=5"):
         X.bucket_of(TINY, 5)
 
@@ -288,17 +302,29 @@ def test_one_program_per_width_gives_the_traced_width_programs_bits():
 # ------------------------------------------------------------------------- planted faults
 
 # in CI: mutants.PROVED_IN_CI, the single-sentinel flaw in test_a_counterexample_replays_as_a_repro_file
-IN_CI = tuple(m for m in PROVED_IN_CI if m != "sentinel_read_as_last_child")
+IN_CI = tuple(m for m in PROVED_IN_CI if m not in ("sentinel_read_as_last_child", "leaf_fold_one_row_past_count"))
+
+# In CI each fault is hunted at the ci bounds' width 2 with the variants its smallest
+# counterexample needs (every configuration and every k still, fewer programs to compile: each
+# planted fault compiles its own); TRAIL_LONG=1 runs every fault at the whole ci bounds with
+# every variant, as `trail prove` does.
+CI_N2 = X.Bounds("ci", 2, 2, CI.max_depth, CI.max_leaves, CI.max_triangles, CI.values, CI.prim_orders)
+NEEDS = {"sentinel_read_as_last_child": dict(culls=("none",), queries=("closest",)),
+         "wrong_level_on_pop": dict(culls=("none",), queries=("closest",)),
+         "strict_cull": dict(culls=("none", "distance"), queries=("closest",))}
 
 
 @pytest.mark.parametrize("mutant", [m if m in IN_CI else pytest.param(m, marks=pytest.mark.long)
-                                    for m in sorted(MUTANTS)])
+                                    for m in sorted(MUTANTS) if m != "leaf_fold_one_row_past_count"])
 def test_every_planted_fault_is_found_at_the_ci_bounds(mutant):
     """`trail prove` at its default bounds finds every planted fault; the counterexample is
     the smallest failing configuration (nothing before it in the enumeration fails) and is
     within the tiny bounds. TRAIL_PROVE_REPORT=FILE appends each one (for the README table)."""
+    long = bool(os.environ.get("TRAIL_LONG"))
+    bounds = CI if long else CI_N2
+    traversal = X.KernelTraversal(**({} if long else NEEDS[mutant]))
     with harness.compiled_as(mutant), MUTANTS[mutant]():
-        table, found = X.prove(CI)
+        table, found = X.prove(bounds, traversal=traversal)
     assert found, f"{mutant} survived {table.configurations} configurations"
     first = found[0]
     used = {int(v) for v in (*first.entries, *first.hits) if v < CI.values}
@@ -320,7 +346,7 @@ def test_a_counterexample_replays_as_a_repro_file(tmp_path):
 
     name = "sentinel_read_as_last_child"
     with harness.compiled_as(name), MUTANTS[name]():
-        _, found = X.prove(CI)
+        _, found = X.prove(CI_N2, traversal=X.KernelTraversal(**NEEDS[name]))
         path = X.write_repro(found[0], tmp_path / "sentinel.json", bounds=CI, found_with=name)
         ok_planted, report = repro.replay(path)
     assert not ok_planted, report
@@ -339,3 +365,21 @@ def test_trail_prove_command(capsys):
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "configurations" in out and "closest_hit" in out and "PROVED" in out
+
+
+# A fault only the per-slot leaf fold has (the public functions' and the harness's one body):
+# closest hits stay right, all-hits counts do not. The bounds need leaves of two triangles, so
+# that a row past a leaf's count exists; the variants run are those the count is judged on.
+FOLD = X.Bounds("fold", 2, 2, 1, 2, 2, 2, 1)
+
+
+def test_a_fault_in_the_per_slot_leaf_fold_is_found():
+    name = "leaf_fold_one_row_past_count"
+    traversal = X.KernelTraversal(culls=("none",), queries=("closest", "all"))
+    table, found = X.prove(FOLD, traversal=traversal)
+    assert not found, [c.describe() for c in found]
+    with harness.compiled_as(name), MUTANTS[name]():
+        table, found = X.prove(FOLD, traversal=traversal)
+    assert found, f"{name} survived {table.configurations} configurations"
+    first = found[0]
+    assert first.theorem == "fixed_interval", first.describe()  # F counts 3 hits, brute force 2

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+import itertools
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -61,3 +65,72 @@ def test_only_where_one_lane_nested_vmap_and_unbatched_arguments():
         one = lanes.only_where(_fn, _skip, jnp.asarray(c), x[0, 0], y)
         for g, w in zip(one, _select(jnp.asarray(c), x[0, 0], y)):
             np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+
+
+# ---- run_pool against vmap(run_one): bounded-exhaustive over the driver's inputs ------------
+#
+# The pool's bookkeeping (queue, refills, result scatter, the alike shortcut) depends on the
+# rays only through how many steps each takes and which are alike, so a kernel whose rays
+# prescribe exactly that is every input the driver can see, up to the ray count: each ray is
+# one of KINDS (done at once, 1, 2 or 3 steps, or alike: the root-miss class, one step and one
+# shared result), for every ray count up to MAX_RAYS and every lane count up to one more than
+# the rays. Each step folds the ray's value into its state, so a result written to the wrong
+# ray, a lane stepped once too often or too rarely, or a refill that drops or repeats a ray
+# changes the answer.
+
+KINDS = (0, 1, 2, 3, "alike")
+MAX_RAYS = 4
+
+
+class _Ray(NamedTuple):
+    steps: jax.Array
+    value: jax.Array
+    alike: jax.Array
+
+
+def _kernel():
+    # the state carries the ray's step budget, so running(state) can read it
+    def init(r):
+        return jnp.zeros((), jnp.int32), jnp.asarray(1, jnp.int32), r.steps
+
+    def step(r, s):
+        return s[0] + 1, s[1] * 7 + r.value, s[2]
+
+    return lanes.Kernel(init, step, lambda s: s[0] < s[2], lambda s: (s[0], s[1]),
+                        alike=lambda r: r.alike)
+
+
+def _rays(kinds):
+    steps = np.array([1 if k == "alike" else k for k in kinds], np.int32)
+    value = np.array([5 if k == "alike" else 11 + i for i, k in enumerate(kinds)], np.int32)
+    return steps, value, np.array([k == "alike" for k in kinds])
+
+
+@functools.lru_cache(maxsize=None)
+def _pool(n, n_lanes):
+    kern = _kernel()
+    return jax.jit(lambda s, v, a: lanes.run_pool(kern, _Ray, (s, v, a), n_lanes))
+
+
+@functools.lru_cache(maxsize=None)
+def _lockstep(n):
+    kern = _kernel()
+    return jax.jit(lambda s, v, a: jax.vmap(lambda *r: lanes.run_one(kern, _Ray(*r)))(s, v, a))
+
+
+def test_run_pool_equals_lockstep_for_every_small_input():
+    """Every ray count 1 ... MAX_RAYS, every lane count 1 ... rays + 1, every assignment of
+    KINDS to the rays (step counts 0 ... 3 and the alike class): the pool's results are the
+    lockstep's, ray for ray: 5^1 + ... + 5^4 = 780 ray sets, 3,710 pool runs."""
+    runs = 0
+    for n in range(1, MAX_RAYS + 1):
+        for kinds in itertools.product(KINDS, repeat=n):
+            s, v, a = _rays(kinds)
+            want = [np.asarray(x) for x in _lockstep(n)(s, v, a)]
+            assert (want[0] == s).all()  # the reference itself: each ray took its steps
+            for n_lanes in range(1, n + 2):
+                got = [np.asarray(x) for x in _pool(n, n_lanes)(s, v, a)]
+                for g, w in zip(got, want):
+                    np.testing.assert_array_equal(g, w, err_msg=f"kinds={kinds} lanes={n_lanes}")
+                runs += 1
+    assert runs == 3710

@@ -173,6 +173,12 @@ def program(fun=None, **jit_kwargs):
     call.top, call.nested = top, nested
     call.lower = top.lower  # ahead-of-time lowering (scripts/step_profile.py): the top-level program
     call._cache_size = lambda: top._cache_size() + nested._cache_size()
+
+    def clear_cache():
+        top.clear_cache()
+        nested.clear_cache()
+
+    call.clear_cache = clear_cache
     return call
 
 

@@ -15,15 +15,18 @@ MAP_BUDGET = 30_000
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under CI=true the tests marked ``long`` are skipped (the suite's budget is 15 minutes on
-    2 cores); TRAIL_LONG=1 runs them too: ``TRAIL_LONG=1 python -m pytest -q -n auto -m long``."""
+    """The tests marked ``long`` are skipped unless TRAIL_LONG=1, whoever runs the suite (CI or
+    a user, with or without ``CI=true``): the plain README command runs what CI runs, within
+    15 minutes on 2 cores. ``TRAIL_LONG=1 python -m pytest -q -n auto -m long`` runs them
+    (what each repeats is said by its marker). Naming a long test by its node id runs it too."""
     import os
 
-    if not os.environ.get("CI") or os.environ.get("TRAIL_LONG") == "1":
+    if os.environ.get("TRAIL_LONG") == "1":
         return
-    skip = pytest.mark.skip(reason="long: TRAIL_LONG=1 runs it (CI runs the cheaper twin)")
+    named = {a.split("[")[0] for a in config.args if "::" in a}
+    skip = pytest.mark.skip(reason="long: TRAIL_LONG=1 runs it (the suite runs the cheaper twin)")
     for item in items:
-        if "long" in item.keywords:
+        if "long" in item.keywords and item.nodeid.split("[")[0] not in named:
             item.add_marker(skip)
 
 

@@ -92,6 +92,70 @@ def test_readme_opens_with_the_folders_and_two_commands():
     assert "pip install -e" in bash[0] and "trail check" in bash[0]
 
 
+def ci_commands() -> list[str]:
+    """The commands .ci/run runs, one a line, without its shell plumbing (set, cd, rc, if)."""
+    lines = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()]
+    return [ln for ln in lines if ln.startswith(("python", ". ", "source "))]
+
+
+def readme_pytest_commands() -> list[str]:
+    """Every ``python -m pytest ...`` the README gives, in a code block or in backticks."""
+    text = (ROOT / "README.md").read_text()
+    found = re.findall(r"^((?:[A-Z_]+=\S+ )*python -m pytest[^\n`]*)$", text, flags=re.M)
+    found += re.findall(r"`((?:[A-Z_]+=\S+ )*python -m pytest[^`]*)`", text)
+    return [c.strip() for c in found]
+
+
+def test_readme_commands_are_what_ci_runs():
+    """The README's install and suite commands are .ci/run's, word for word (less pip's
+    ``--quiet``), and the suite command is the only pytest line of .ci/run: a user who copies
+    them runs what CI runs, with nothing CI sets (CI=true) needed for the same selection."""
+    ci = ci_commands()
+    bash = blocks(ROOT / "README.md", "bash")
+    suite = bash[1].strip()
+    assert [c for c in ci if "pytest" in c] == [suite], (ci, suite)
+    installs = [c.replace(" --quiet", "") for c in ci if "pip install" in c and "-e" in c]
+    assert installs and all(c.replace("python -m pip", "pip") in bash[0] for c in installs), (installs, bash[0])
+    assert "CI=" not in suite and "TRAIL_LONG" not in suite
+
+
+@pytest.mark.parametrize("command", readme_pytest_commands())
+def test_readme_pytest_commands_select_tests(command):
+    """Each pytest command the README names selects tests that exist (a renamed file or test
+    makes its command select nothing, and this fails)."""
+    words = command.split()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    while "=" in words[0]:
+        key, value = words.pop(0).split("=", 1)
+        env[key] = value
+    assert words[:3] == ["python", "-m", "pytest"], command
+    args = [a for a in words[3:]
+            if a not in ("-q", "-n", "auto", "--maxprocesses", "4", "--dist", "worksteal")]
+    r = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", *args], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, (command, r.stdout[-2000:], r.stderr[-2000:])
+    assert re.search(r"^(?:[1-9]\d*/\d+|[1-9]\d*) tests? collected", r.stdout, flags=re.M), \
+        (command, r.stdout[-1000:])
+
+
+def test_long_tests_opt_in_without_ci():
+    """The plain suite command skips the tests marked ``long`` whether or not CI=true is set;
+    TRAIL_LONG=1 runs them. Checked on a real long test (the compiler options' property)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("CI", "TRAIL_LONG")}
+    env["PYTHONPATH"] = str(ROOT)
+    cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "-m", "long",
+           "tests/test_compiler_options.py"]
+    for extra in ({}, {"CI": "true"}):
+        r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600,
+                           env={**env, **extra})
+        assert r.returncode == 0 and "1 skipped" in r.stdout and "passed" not in r.stdout, \
+            (extra, r.stdout[-2000:])
+        assert "TRAIL_LONG=1" in r.stdout, r.stdout[-2000:]
+    listed = subprocess.run([*cmd, "--collect-only"], cwd=ROOT, capture_output=True, text=True,
+                            timeout=600, env={**env, "TRAIL_LONG": "1"})
+    assert "test_property_same_bits_as_xla_defaults" in listed.stdout, listed.stdout[-2000:]
+
+
 def test_links_resolve():
     missing = []
     for path in DOCS:

@@ -5,6 +5,9 @@
 >>> ref = trail.closest_hit_full_stack(bvh, origins, directions)      # F
 """
 
+from . import cache as _cache
+_cache.enable()  # JAX's persistent compilation cache (trail.cache: where, and how to turn it off)
+
 from .api import (Hit, all_hits, any_hit, closest_hit, closest_hit_brute_force,
                   closest_hit_full_stack)
 from .bvh import BVH, InvalidBVH, from_arrays, max_depth, validate

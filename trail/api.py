@@ -72,6 +72,24 @@ def _check_bvh(bvh):
                         f"trail.compress(...) of one, got {type(bvh).__name__}")
 
 
+_warned_downcast = False
+
+
+def _warn_downcast(dt, dtype):
+    """Rays wider than the BVH (float64 arrays for a float32 BVH) are traced in the BVH's dtype:
+    said once per process, with how to trace in float64 instead."""
+    global _warned_downcast
+    if _warned_downcast:
+        return
+    _warned_downcast = True
+    import warnings
+
+    warnings.warn(f"trail: {np.dtype(dt).name} rays for a {np.dtype(dtype).name} BVH are rounded to "
+                  f"{np.dtype(dtype).name} and traced in it (said once per process). For float64 "
+                  "traversal build the BVH in float64 under jax.enable_x64(): "
+                  "trail.build(v, f, dtype=np.float64)", stacklevel=5)
+
+
 def _check_rays(bvh: BVH, origins, directions, tmin, tmax):
     dtype = bvh.tri.dtype
     # numpy for concrete rays (trail.buckets pads them on the host: no compile per ray count)
@@ -84,6 +102,8 @@ def _check_rays(bvh: BVH, origins, directions, tmin, tmax):
         dt = getattr(a, "dtype", None) or np.asarray(a).dtype
         if not jnp.issubdtype(dt, jnp.floating):
             raise ValueError(f"{name} has dtype {dt}: rays must be floating point")
+        if getattr(a, "dtype", None) is not None and np.dtype(dt).itemsize > np.dtype(dtype).itemsize:
+            _warn_downcast(dt, dtype)
         out.append(xp.asarray(a, dtype))
     o, d = out
     if o.shape != d.shape:
@@ -255,7 +275,8 @@ def closest_hit(bvh: BVH, origins, directions, *, stack_size: int = 5, tmin=None
                 record: int = 0, lanes: Optional[int] = None) -> Hit:
     """Closest hit of each ray with the restart-trail traversal R(k), k = ``stack_size``.
 
-    origins, directions: [..., 3] floating arrays (cast to the BVH's dtype); tmin, tmax:
+    origins, directions: [..., 3] floating arrays (cast to the BVH's dtype: float64 rays for a
+    float32 BVH are rounded to float32, with one warning per process); tmin, tmax:
     scalars or [...] (default 0 and +inf). cull: "none", "distance" or "parent" (the paper's
     two stack-culling variants). intersector: "watertight" (default) or "moller-trumbore".
     lanes: rays in flight (None: :func:`default_lanes`; 0: all rays of the call in lockstep;

@@ -546,8 +546,31 @@ def _hist(c: collections.Counter, universe=None) -> str:
     return body
 
 
+def progress_line(tot: dict, tlist: list, *, elapsed: float, total: Optional[float],
+                  max_examples: Optional[int] = None) -> str:
+    """``progress [######......] 40%  2:00 elapsed, ETA 3:00  (1,234 examples)``: how far the
+    campaign is, by time (``--minutes``) or, with only ``--max-examples``, by examples of every
+    target; the ETA is the time left at the rate so far."""
+    from properties.progress import eta, interval
+
+    allx = sum(tot["examples"].values())
+    if total:
+        frac, left = min(elapsed / total, 1.0), max(total - elapsed, 0.0)
+    elif max_examples:
+        goal = max_examples * max(len(tlist), 1)
+        done = sum(min(tot["examples"].get(t.name, 0), max_examples) for t in tlist)
+        frac, left = min(done / goal, 1.0), eta(done, goal, elapsed)
+    else:
+        frac, left = None, None
+    if frac is None:
+        return f"progress {interval(elapsed)} elapsed  ({allx:,} examples)"
+    bar = "#" * int(24 * frac) + "." * (24 - int(24 * frac))
+    return (f"progress [{bar}] {100 * frac:3.0f}%  {interval(elapsed)} elapsed, ETA {interval(left)}"
+            f"  ({allx:,} examples)")
+
+
 def render(tot: dict, tlist: list, failures: list, *, elapsed: float, total: Optional[float],
-           workers: int, out_dir, database) -> str:
+           workers: int, out_dir, database, max_examples: Optional[int] = None) -> str:
     """The live view, as plain text."""
     from trail.bvh import MAX_WIDTH, MIN_WIDTH
     from trail.restart import MAX_STACK
@@ -555,6 +578,7 @@ def render(tot: dict, tlist: list, failures: list, *, elapsed: float, total: Opt
     lines = [f"trail fuzz: {elapsed / 60:6.1f} min" + (f" of {total / 60:.1f}" if total else "")
              + f", {workers or 1} worker{'s' if workers > 1 else ''} ({'processes' if workers else 'in-process'}),"
              f" database {database}, repros -> {out_dir}",
+             progress_line(tot, tlist, elapsed=elapsed, total=total, max_examples=max_examples),
              f"{'target':<46} {'examples':>9} {'ex/s':>7} {'judged':>8} {'failing':>8}"]
     for t in tlist:
         n = tot["examples"].get(t.name, 0)
@@ -644,9 +668,12 @@ def run_campaign(*, minutes: Optional[float] = None, workers: int = 1, propertie
         now = time.time()
         if force or now - last[0] >= refresh:
             last[0] = now
+            if summary_path is not None:  # a stopped campaign keeps what it found so far
+                _write_partial(summary_path, out_dir, _merge(snaps), failures, elapsed=now - start,
+                               tlist=tlist)
             show(render(_merge(snaps), tlist, failures, elapsed=now - start,
                         total=None if minutes is None else 60.0 * minutes, workers=workers,
-                        out_dir=out_dir, database=database))
+                        out_dir=out_dir, database=database, max_examples=max_examples))
 
     def handle(msg):
         kind, w, payload = msg
@@ -724,8 +751,24 @@ def run_campaign(*, minutes: Optional[float] = None, workers: int = 1, propertie
         if pathlib.Path(summary_path).resolve().parent == pathlib.Path(out_dir).resolve():
             _out_folder(out_dir)
         pathlib.Path(summary_path).parent.mkdir(parents=True, exist_ok=True)
-        pathlib.Path(summary_path).write_text(json.dumps(result.to_json(), indent=1, default=str))
+        pathlib.Path(summary_path).write_text(json.dumps({**result.to_json(), "complete": True},
+                                                         indent=1, default=str))
     return result
+
+
+def _write_partial(summary_path, out_dir, tot: dict, failures: list, *, elapsed: float, tlist):
+    """The summary so far, ``"complete": false`` (the finished campaign rewrites it), replaced
+    atomically: a campaign stopped at any point leaves its counts and failures on disk."""
+    path = pathlib.Path(summary_path)
+    if path.resolve().parent == pathlib.Path(out_dir).resolve():
+        _out_folder(out_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    body = {"complete": False, "wall_seconds": elapsed, "targets": [t.name for t in tlist],
+            "examples": dict(tot["examples"]), "failing": dict(tot["failing"]),
+            "judged": dict(tot["judged"]), "failures": failures}
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(json.dumps(body, indent=1, default=str))
+    os.replace(tmp, path)
 
 
 def _print(text: str):  # pragma: no cover - the CLI's default view

@@ -712,6 +712,15 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
                   f"{bvh.num_nodes} nodes; {rays} rays per kind; backend {jax.default_backend()} "
                   f"{jax.devices()}")
     raysets, hits = {}, {}
+    plan = {kind: [c for c in configurations(ks, RaySet(kind, v[:0], v[:0], None).query, brute=brute,
+                                             variants=variants)
+                   if not (c.kind == "embree" and embree is None)] for kind in kinds}
+    accuracy_step = bool(accuracy_rays and accuracy_rays > 0)
+    from .progress import Bar
+
+    bar = Bar(sum(map(len, plan.values())) + accuracy_step, desc="trail bench", unit="rows",
+              live=None if verbose else False)
+    sink = RowSink(out_dir, result) if out_dir is not None else None
     for kind in kinds:
         rs = make_rays(v, f, kind, rays, seed=seed)
         raysets[kind] = rs
@@ -723,9 +732,8 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
         lock_chunks = split_rays(o, d, tmax, LOCKSTEP_BATCH)
         jax.block_until_ready((chunks, lock_chunks))
         rows, hits[kind] = {}, {}
-        for cfg in configurations(ks, rs.query, brute=brute, variants=variants):
-            if cfg.kind == "embree" and embree is None:
-                continue
+        result["kinds"][kind] = {"rays": rays, "query": rs.query, "rows": rows}  # as rows come
+        for cfg in plan[kind]:
             if cfg.kind == "trail":
                 ch = lock_chunks if cfg.lockstep else chunks
                 tree = cbvh if cfg.compressed else bvh
@@ -778,20 +786,29 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
             row["config"] = dataclasses.asdict(cfg)
             row["timed_region"] = TIMED.get(cfg.name, TIMED.get(cfg.kind))
             rows[cfg.name] = row
-            _log(verbose, f"[bench] {kind:8s} {cfg.name:16s} {row['rays_per_s']:12.0f} rays/s  "
-                          f"first call {row['first_call_s']:.2f} s")
+            bar.update(1, postfix=f"{kind} {cfg.name}")
+            if sink is not None:
+                sink.add(kind, cfg.name, row)
+                sink.snapshot()
+            if verbose:
+                bar.line(f"[bench] {kind:8s} {cfg.name:16s} {row['rays_per_s']:12.0f} rays/s  "
+                         f"first call {row['first_call_s']:5.2f} s   [{bar.status()}]")
         _check_agreement(rows, hits[kind], canon, rs.query)
         result["kinds"][kind] = {"rays": rays, "query": rs.query, "rows": rows,
                                  "hit_rate": float(np.mean(hits[kind]["F"][1] >= 0)),
                                  "ratios": ratios(rows, ks, big),
                                  "cpu_ratios": ratios(rows, ks, big, "rays_per_cpu_s")}
-    if accuracy_rays and accuracy_rays > 0:
+    if accuracy_step:
         result["accuracy"] = _accuracy(v, f, raysets, hits, result, canon, width=width, k=big,
                                        n=min(rays, int(accuracy_rays)), repeats=repeats,
                                        batch=batch, verbose=verbose)
+        bar.update(1, postfix="accuracy")
+    bar.close()
     result["elapsed_s"] = time.perf_counter() - t_start
     if hasattr(os, "getloadavg"):
         result["machine"]["load_average_end"] = list(os.getloadavg())
+    if sink is not None:
+        sink.close()
     if out_dir is not None:
         write_outputs(result, out_dir, plots=plots)
     _log(verbose, format_table(result))
@@ -959,12 +976,57 @@ def _json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
+def output_stem(result: dict) -> str:
+    return f"bench-{result['mesh']['name']}-w{result['bvh']['width']}"
+
+
+CSV_COLUMNS = ("kind", "row", "rays", "rays_per_s", "rays_per_cpu_s", "best_s", "first_call_s",
+               "compile_s")
+
+
+class RowSink:
+    """The rows of a run on disk as they come, so a stopped run keeps them: each row is appended
+    to ``<stem>.csv`` (:data:`CSV_COLUMNS`, written and flushed row by row), and after each row
+    ``<stem>.json`` is rewritten with everything so far and ``"complete": false`` (the finished
+    run rewrites it with ``"complete": true``, ratios and accuracy included)."""
+
+    def __init__(self, out_dir, result: dict):
+        import csv
+
+        self.out = pathlib.Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.result = result
+        self.csv_path = self.out / f"{output_stem(result)}.csv"
+        self._fh = open(self.csv_path, "w", newline="")
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(CSV_COLUMNS)
+        self._fh.flush()
+        result["files"]["csv"] = str(self.csv_path)
+
+    def add(self, kind: str, name: str, row: dict):
+        self._csv.writerow([kind, name] + [row.get(c) for c in CSV_COLUMNS[2:]])
+        self._fh.flush()
+
+    def snapshot(self):
+        path = self.out / f"{output_stem(self.result)}.json"
+        tmp = path.with_suffix(".json.part")
+        with open(tmp, "w") as fh:
+            json.dump({**self.result, "complete": False}, fh, indent=1, default=_json_default,
+                      allow_nan=True)
+        os.replace(tmp, path)  # a reader sees the old file or the new one, never half of one
+
+    def close(self):
+        self._fh.close()
+
+
 def write_outputs(result: dict, out_dir, *, plots: bool = True) -> dict:
     """Write the JSON (and the PNG plots) of ``result`` under ``out_dir``; returns the paths."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stem = f"bench-{result['mesh']['name']}-w{result['bvh']['width']}"
+    stem = output_stem(result)
     files = {"json": str(out / f"{stem}.json")}
+    if (out / f"{stem}.csv").exists():
+        files["csv"] = str(out / f"{stem}.csv")
     if plots:
         files["rays_per_s_png"] = str(out / f"{stem}-rays_per_s.png")
         plot_rays_per_second(result, files["rays_per_s_png"])
@@ -975,6 +1037,7 @@ def write_outputs(result: dict, out_dir, *, plots: bool = True) -> dict:
             plot_speed_vs_error(rows, files["speed_vs_error_png"],
                                 title=f"{result['mesh']['name']}, width {result['bvh']['width']}")
     result["files"] = files
+    result["complete"] = True
     with open(files["json"], "w") as fh:
         json.dump(result, fh, indent=1, default=_json_default, allow_nan=True)
     return files

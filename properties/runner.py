@@ -1,14 +1,17 @@
 """`trail check`: run every theorem for a budget and report what was covered.
 
 Each theorem is run by Hypothesis in batches until its share of the budget (``--examples N``
-examples, or ``--minutes M`` of wall time split evenly) is spent, the regression corpus's cases
-of that theorem first (``fuzz/corpus``: every case there once found a fault); a progress bar per theorem
-shows examples, failures and coverage. The closing table gives, per theorem, the examples run,
-the distinct widths, stack sizes and tree shapes covered, and the failures. A failure is printed
-as the shrunk reproduction (tree, rays, k and both answers, pasteable into a test) and, when
-the fuzz package is present, written as a repro file. Exit status 0 only when nothing failed;
-a property that ran no example (a budget spent before the first) counts as failed, and a
-budget below one example is a usage error (exit 2).
+generated examples, or ``--minutes M`` of wall time split evenly) is spent, the regression
+corpus's cases of that theorem first (``fuzz/corpus``: every case there once found a fault, and
+they come on top of the N). On a terminal a tqdm bar per theorem counts the examples with an ETA;
+each theorem ends with one progress line (:func:`_line`; docs/prove.md explains its fields). The
+closing table gives, per theorem, the examples run, the distinct widths, stack sizes and tree
+shapes covered, and the failures. A failure is printed as a short paragraph (:func:`report`:
+the theorem, the first ray where two traversals disagree, the smallest case found, the repro
+file and the command that replays it); the whole case, both answers and the full message or
+traceback go into the repro file, which every failure writes. Exit status 0 only when nothing
+failed; a property that ran no example (a budget spent before the first) counts as failed, and
+a budget below one example is a usage error (exit 2).
 
 ``--impl MODULE:NAME`` checks another implementation of :class:`properties.Traversal`
 (default: trail's own kernels); its repro files record it, and ``trail replay`` runs them
@@ -20,11 +23,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 import time
 import traceback
 
-from hypothesis import HealthCheck, Phase, example, given, seed, settings
+import numpy as np
+
+from hypothesis import HealthCheck, Phase, Verbosity, example, given, seed, settings
 
 from . import derivatives as D
 from . import strategies as S
@@ -40,19 +46,33 @@ ALL = {**{n: (f, "tree") for n, f in T.THEOREMS.items()},
 @dataclasses.dataclass
 class Tally:
     name: str
-    examples: int = 0
+    examples: int = 0  # examples checked: generated ones and corpus cases (not shrink steps)
+    generated: int = 0  # the examples the budget counts
+    corpus: int = 0  # regression cases of fuzz/corpus, run first
+    shrinks: int = 0  # runs while Hypothesis shrank a failure
     widths: set = dataclasses.field(default_factory=set)
     ks: set = dataclasses.field(default_factory=set)
     shapes: set = dataclasses.field(default_factory=set)
     failures: list = dataclasses.field(default_factory=list)
     seconds: float = 0.0
     stated: bool = True  # False: the theorem is not stated for the implementation checked
+    details: list = dataclasses.field(default_factory=list)  # per failure: the full message or traceback
+    repros: list = dataclasses.field(default_factory=list)  # per failure: the repro file (or None)
 
 
-def _bar(t: Tally, done: float, width: int = 24) -> str:
-    full = int(width * min(done, 1.0))
-    return (f"\r{t.name:32s} [{'#' * full}{'.' * (width - full)}] {t.examples:6d} ex "
-            f"N:{len(t.widths):2d} k:{len(t.ks):2d} shapes:{len(t.shapes)} fail:{len(t.failures)}")
+def _coverage(t: Tally) -> str:
+    return (f"widths:{len(t.widths)} k:{len(t.ks)} shapes:{len(t.shapes)} fail:{len(t.failures)}")
+
+
+def _line(t: Tally, run: str = "") -> str:
+    """The line each theorem ends with: ``[3/14] NAME  25 ex +2 corpus  widths:10 k:7 shapes:3
+    fail:0  12.3s  (run 0:41 elapsed, ETA 2:10)``: generated examples, the corpus cases run
+    first, the distinct widths N, stack sizes k and tree shapes (or meshes) covered, failures,
+    the theorem's seconds and, for the whole run, the time so far and left."""
+    extra = (f" +{t.corpus} corpus" if t.corpus else "") + (f" ({t.shrinks} re-runs to shrink the failure)"
+                                                           if t.shrinks else "")
+    return (f"{t.name:32s} {t.generated:5d} ex{extra}  {_coverage(t)}  {t.seconds:6.1f}s"
+            + (f"  ({run})" if run else ""))
 
 
 def takes_impl(fn) -> bool:
@@ -63,7 +83,11 @@ def takes_impl(fn) -> bool:
 
 
 def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch: int = 25,
-                start_seed: int = 0, out=None, repro_dir=None, impl=None) -> Tally:
+                start_seed: int = 0, out=None, repro_dir=None, impl=None, position: str = "",
+                run_status=None) -> Tally:
+    """Run one theorem for its budget; a failure is shrunk, reported (:func:`report`) and written
+    as a repro file under ``repro_dir``. ``position`` (``[3/14]``) and ``run_status`` (a callable
+    giving the whole run's elapsed time and ETA) only label the progress."""
     out = sys.stdout if out is None else out  # now, not at import (pytest swaps sys.stdout)
     if examples is None and seconds is None:
         raise ValueError("give examples= or seconds= (the budget of the run)")
@@ -93,21 +117,40 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
     regression = corpus_cases(name) if kind in ("tree", "closed") else []
     t0 = time.time()
     failing = {}
+    from .progress import Bar
+
+    bar = Bar(examples if examples is not None else seconds, unit="ex" if examples is not None else "s",
+              desc=f"{position} {name}".strip(), file=sys.stderr if out is sys.stdout else out,
+              live=None if out is sys.stdout else False)
+    last_tick = [t0]
 
     def body(case):
-        tally.examples += 1
+        if "case" in failing:  # Hypothesis is shrinking a failure
+            tally.shrinks += 1
+        elif any(case is r for r in regression):
+            tally.corpus += 1
+            tally.examples += 1
+        else:
+            tally.generated += 1
+            tally.examples += 1
+            if examples is not None:
+                bar.update(1, postfix=_coverage(tally))
+            else:
+                now = time.time()
+                bar.update(now - last_tick[0], postfix=_coverage(tally))
+                last_tick[0] = now
         tally.widths.add(case.width)
         tally.ks.add(case.k)
         tally.shapes.add(getattr(case, "shape", None) or f"mesh:{case.mesh}")
         try:
             fn(case)
-        except AssertionError:
+        except Exception:
             failing["case"] = case
             raise
 
     round_ = 0
     while True:
-        left = None if examples is None else examples - tally.examples
+        left = None if examples is None else examples - tally.generated
         if (left is not None and left <= 0) or (seconds is not None and time.time() - t0 >= seconds):
             break
         n = batch if left is None else min(batch, left)
@@ -115,35 +158,96 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
         for case in regression if round_ == 0 else ():
             test = example(case)(test)
         test = settings(max_examples=n, deadline=None, database=None, derandomize=False,
+                        verbosity=Verbosity.quiet,  # the report says what failed, not a dump
                         suppress_health_check=list(HealthCheck),
                         phases=[Phase.explicit, Phase.generate, Phase.shrink])(test)
         test = seed(start_seed * 1_000_003 + round_)(test)
         round_ += 1
         try:
             test()
-        except AssertionError as e:
-            tally.failures.append(str(e))
+        except Exception as e:  # AssertionError: the theorem; anything else: the harness itself
+            details = str(e) if isinstance(e, AssertionError) else traceback.format_exc()
             case = failing.get("case")
-            if case is not None and repro_dir is not None:
-                path = _save_repro(case, name, str(e), repro_dir, impl=impl)
-                if path:
-                    tally.failures[-1] += f"\n(repro written to {path})"
+            path = None
+            if repro_dir is not None:
+                path = _save_repro(case, name, details, repro_dir, impl=impl, seed=start_seed) \
+                    if case is not None else _save_text(name, details, repro_dir, seed=start_seed)
+            tally.failures.append(report(name, case, details, path, impl=impl, seed=start_seed))
+            tally.details.append(details)
+            tally.repros.append(path)
             break  # one shrunk failure per theorem is what a user acts on
-        except Exception:  # an error in the harness itself is a failure too
-            tally.failures.append(traceback.format_exc())
-            break
-        finally:
-            if out.isatty():  # a live bar on a terminal; one line per property in a log
-                done = (tally.examples / examples) if examples else ((time.time() - t0) / seconds)
-                out.write(_bar(tally, done))
-                out.flush()
+    bar.close()
     tally.seconds = time.time() - t0
     if tally.examples == 0 and not tally.failures:  # nothing checked is not a pass
         tally.failures.append(f"{name} ran no example (the budget ended before the first one, or "
                               "every generated case was rejected): nothing was checked")
-    out.write(_bar(tally, 1.0).lstrip("\r") if not out.isatty() else _bar(tally, 1.0))
-    out.write(f"  {tally.seconds:6.1f}s\n")
+        tally.details.append(tally.failures[-1])
+        tally.repros.append(None)
+    run = run_status() if run_status is not None else ""
+    out.write(f"{position + ' ' if position else ''}{_line(tally, run)}\n")
+    out.flush()
     return tally
+
+
+def _first_disagreement(cap) -> str:
+    """``ray 3 of 5 (vertex/outside/aimed/open): R(1) t=0.5 prim=2, F t=0.25 prim=1``: the first
+    ray where the two traversals that disagree (:meth:`fuzz.repro.Capture.disagreeing`) differ."""
+    from fuzz import repro
+
+    pair = cap.disagreeing()
+    if len(pair) != 2:
+        return ""
+    (ca, a), (cb, b) = pair
+    n = len(np.asarray(a.t))
+    for i in range(n):
+        if repro._differs_on(a, b, i):
+            def one(c, r):
+                return f"{c.label} t={float(np.asarray(r.t)[i]):.9g} prim={int(np.asarray(r.prim)[i])}"
+            return f"ray {i} of {n}: {one(ca, a)}, but {one(cb, b)}"
+    return f"{ca.label} and {cb.label} differ in the leaves they visit, hit counts or steps"
+
+
+def report(name, case, details, path, *, impl=None, seed=0) -> str:
+    """The paragraph a failure prints: which theorem, which ray, the smallest case found, the
+    repro file and how to replay it. Everything else (the whole case, both answers, the full
+    message or traceback) is in the repro file."""
+    from . import protocol
+
+    who = protocol.spec_of(impl) if impl is not None else None
+    lines = [f"{name} failed" + (f" for {who}" if who else " for trail's own kernels")
+             + (":" if case is not None else " (an error in the harness, not a counterexample):")]
+    first = next((ln.strip() for ln in details.strip().splitlines() if ln.strip()), "")
+    if case is not None and name in T.REPLAYABLE:
+        try:
+            from fuzz import repro
+
+            ray = _first_disagreement(repro.capture(case, name, impl=impl))
+        except Exception:  # the report never hides the failure
+            ray = ""
+        if ray and not re.search(r"\bray \d+", first):  # the message names the ray itself
+            lines.append(f"  {ray}")
+    if first and case is not None:
+        lines.append(f"  {first[:240]}")
+    elif first:
+        lines.append(f"  {details.strip().splitlines()[-1][:200]}")
+    if case is not None:
+        tris = len(np.asarray(case.triangles)) if hasattr(case, "triangles") else None
+        nodes = getattr(getattr(case, "bvh", None), "num_nodes", None)
+        where = (f"tree {case.shape}, {nodes} node{'s' * (nodes != 1)}, {tris} triangles"
+                 if getattr(case, "shape", None) and nodes is not None
+                 else f"mesh {getattr(case, 'mesh', '?')}")
+        rays = len(np.asarray(case.origins)) if hasattr(case, "origins") else "?"
+        lines.append(f"  smallest case found: width {case.width}, k {case.k}, {where}, {rays} rays")
+    again = f"trail check --property {name} --seed {seed}" + (f" --impl {who}" if who else "")
+    if path and str(path).endswith(".json"):
+        lines.append(f"  repro file: {path} (the whole case, both answers, the full message)")
+        lines.append(f"  replay: trail replay {path}   (run again: {again})")
+    elif path:
+        lines.append(f"  details: {path} (the case and the full message or traceback)")
+        lines.append(f"  run again: {again}")
+    else:
+        lines.append(f"  run again: {again}")
+    return "\n".join(lines)
 
 
 def corpus_cases(name: str) -> list:
@@ -157,23 +261,43 @@ def corpus_cases(name: str) -> list:
     return [r.case for r in map(repro.read, repro.corpus_files()) if r.property == name]
 
 
-def _save_repro(case, name, message, repro_dir, impl=None):
+def _save_repro(case, name, message, repro_dir, impl=None, seed=0):
+    """A repro file for ``case``: a ``trail replay`` JSON file for the theorems of generated
+    trees (:data:`properties.theorems.REPLAYABLE`), else (mesh and hard cases) a text file with
+    the case and the full message. Returns its path (None only when nothing could be written)."""
     try:
         from fuzz import repro
     except ImportError:
-        return None
-    if name not in T.REPLAYABLE:  # repro files hold generated trees (mesh cases print their rays)
-        return None
-    try:
-        import pathlib
-        import time as _t
+        repro = None
+    if repro is not None and name in T.REPLAYABLE:
+        try:
+            path = _repro_path(repro_dir, name, ".json")
+            return repro.save(case, name, repro.capture(case, name, impl=impl), path,
+                              note="trail check failure", error=message, expect="fail", impl=impl)
+        except Exception:  # writing a repro must never hide the failure itself: the text file
+            pass
+    return _save_text(name, f"{case!r}\n\n{message}", repro_dir, seed=seed)
 
-        folder = pathlib.Path(repro_dir)
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f"{name}-{_t.strftime('%Y%m%d-%H%M%S')}.json"
-        return repro.save(case, name, repro.capture(case, name, impl=impl), path,
-                          note="trail check failure", error=message, expect="fail", impl=impl)
-    except Exception:  # writing a repro must never hide the failure itself
+
+def _repro_path(repro_dir, name, suffix):
+    import pathlib
+
+    folder = pathlib.Path(repro_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    stem = f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path, n = folder / f"{stem}{suffix}", 1
+    while path.exists():
+        path, n = folder / f"{stem}-{n}{suffix}", n + 1
+    return path
+
+
+def _save_text(name, text, repro_dir, seed=0):
+    try:
+        path = _repro_path(repro_dir, name, ".txt")
+        path.write_text(f"trail check failure of {name} (seed {seed}; rerun: trail check --property "
+                        f"{name} --seed {seed})\n\n{text}\n")
+        return path
+    except Exception:
         return None
 
 
@@ -220,11 +344,19 @@ def run_from_args(args) -> int:
     print(f"trail check: {len(names)} properties, "
           + (f"{examples} examples each" if seconds is None else f"{args.minutes} minutes in all")
           + (f", implementation {args.impl}" if impl is not None else ""))
-    tallies = [run_theorem(n, examples=examples if seconds is None else None, seconds=seconds,
-                           start_seed=args.seed, repro_dir=args.repro_dir, impl=impl) for n in names]
+    from .progress import status
+
+    t_run = time.time()
+    tallies = []
+    for i, n in enumerate(names):
+        tallies.append(run_theorem(
+            n, examples=examples if seconds is None else None, seconds=seconds,
+            start_seed=args.seed, repro_dir=args.repro_dir, impl=impl,
+            position=f"[{i + 1}/{len(names)}]",
+            run_status=lambda i=i: status(i + 1, len(names), time.time() - t_run, "properties")))
     for t in tallies:
         for f in t.failures:
-            print(f"\nFAILED {t.name}:\n{f}")
+            print(f"\nFAILED {f}")
     print("\n" + table(tallies))
     failed = sum(len(t.failures) for t in tallies)
     print(f"\n{sum(t.examples for t in tallies)} examples, {failed} failures")

@@ -38,7 +38,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # this che
 
 from trail.scene import shared_scenes  # noqa: E402
 
-SCENES = shared_scenes()[0].parent if shared_scenes() else pathlib.Path("../shared/scenes")
+# the meshes of a shared/scenes folder beside the checkout when there is one (the two large
+# ones, counter and cycloidal, are only there), else the five embedded in trail/data
+SCENES = shared_scenes()[0].parent if shared_scenes() else pathlib.Path(__file__).resolve().parents[1] / "trail" / "data"
 
 
 def embree_build_s(v, f) -> float:

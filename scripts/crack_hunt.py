@@ -6,7 +6,7 @@ hit, and cross the surface an odd number of times.
     python scripts/crack_hunt.py --markdown                                 # table from --out
 
 Meshes: every closed mesh of ``--scenes`` (default ``../shared/scenes`` beside the checkout: box, counter,
-fandisk, featuretype, torus; closed = every edge's uses cancel, :func:`properties.hard_cases.edge_balance`)
+fandisk, featuretype, torus; without that folder the embedded meshes of ``trail/data``; closed = every edge's uses cancel, :func:`properties.hard_cases.edge_balance`)
 and ``--cad`` generated CAD-like meshes (:func:`properties.hard_cases.cad_mesh`: T-junctions
 closed by exactly degenerate slivers, coplanar overlaps, duplicated faces, zero-area triangles).
 Placements: every one of :data:`properties.hard_cases.PLACEMENTS` (offsets of 1e2 ... 1e6 extents,
@@ -54,7 +54,9 @@ from properties import hard_cases as hc  # noqa: E402
 
 from trail.scene import shared_scenes  # noqa: E402
 
-SHARED = shared_scenes()[0].parent if shared_scenes() else pathlib.Path("../shared/scenes")
+# the meshes of a shared/scenes folder beside the checkout when there is one (the two large
+# ones, counter and cycloidal, are only there), else the five embedded in trail/data
+SHARED = shared_scenes()[0].parent if shared_scenes() else pathlib.Path(__file__).resolve().parents[1] / "trail" / "data"
 CAD_CELLS = ((2, 2, 1), (2, 2, 2), (3, 2, 2), (2, 1, 2))  # cycled over the --cad meshes
 
 

@@ -156,6 +156,16 @@ def test_long_tests_opt_in_without_ci():
     assert "test_property_same_bits_as_xla_defaults" in listed.stdout, listed.stdout[-2000:]
 
 
+@pytest.mark.parametrize("path", DOCS, ids=lambda p: p.name)
+def test_docs_are_self_contained(path):
+    """A page states what it relies on instead of citing a file outside the repository (the
+    algorithm notes of ALGORITHM.md, a ``../shared/`` folder): a user's clone has neither."""
+    hits = [f"{path.name}:{n}: {line.strip()[:100]}"
+            for n, line in enumerate(path.read_text().splitlines(), 1)
+            if "ALGORITHM.md" in line or "../shared/" in line]
+    assert not hits, "\n".join(hits)
+
+
 def test_links_resolve():
     missing = []
     for path in DOCS:

@@ -179,8 +179,8 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
     bar.close()
     tally.seconds = time.time() - t0
     if tally.examples == 0 and not tally.failures:  # nothing checked is not a pass
-        tally.failures.append(f"{name} ran no example (the budget ended before the first one, or "
-                              "every generated case was rejected): nothing was checked")
+        tally.failures.append(f"FAILED {name}: it ran no example (the budget ended before the "
+                              "first one, or every generated case was rejected): nothing was checked")
         tally.details.append(tally.failures[-1])
         tally.repros.append(None)
     run = run_status() if run_status is not None else ""
@@ -207,15 +207,18 @@ def _first_disagreement(cap) -> str:
     return f"{ca.label} and {cb.label} differ in the leaves they visit, hit counts or steps"
 
 
+OWN = "trail's own kernels"
+
+
 def report(name, case, details, path, *, impl=None, seed=0) -> str:
     """The paragraph a failure prints: which theorem, which ray, the smallest case found, the
     repro file and how to replay it. Everything else (the whole case, both answers, the full
     message or traceback) is in the repro file."""
     from . import protocol
 
-    who = protocol.spec_of(impl) if impl is not None else None
-    lines = [f"{name} failed" + (f" for {who}" if who else " for trail's own kernels")
-             + (":" if case is not None else " (an error in the harness, not a counterexample):")]
+    who = (protocol.spec_of(impl) or type(impl).__name__) if impl is not None else None
+    lines = [f"FAILED {name} ({who or OWN})"
+             + (":" if case is not None else ", an error in the harness, not a counterexample:")]
     first = next((ln.strip() for ln in details.strip().splitlines() if ln.strip()), "")
     if case is not None and name in T.REPLAYABLE:
         try:
@@ -237,7 +240,8 @@ def report(name, case, details, path, *, impl=None, seed=0) -> str:
                  if getattr(case, "shape", None) and nodes is not None
                  else f"mesh {getattr(case, 'mesh', '?')}")
         rays = len(np.asarray(case.origins)) if hasattr(case, "origins") else "?"
-        lines.append(f"  smallest case found: width {case.width}, k {case.k}, {where}, {rays} rays")
+        lines.append(f"  smallest case found: width {case.width}, k {case.k}, {where}, {rays} "
+                     f"ray{'s' * (rays != 1)}")
     again = f"trail check --property {name} --seed {seed}" + (f" --impl {who}" if who else "")
     if path and str(path).endswith(".json"):
         lines.append(f"  repro file: {path} (the whole case, both answers, the full message)")
@@ -356,7 +360,7 @@ def run_from_args(args) -> int:
             run_status=lambda i=i: status(i + 1, len(names), time.time() - t_run, "properties")))
     for t in tallies:
         for f in t.failures:
-            print(f"\nFAILED {f}")
+            print(f"\n{f}")
     print("\n" + table(tallies))
     failed = sum(len(t.failures) for t in tallies)
     print(f"\n{sum(t.examples for t in tallies)} examples, {failed} failures")

@@ -72,7 +72,7 @@ def test_check_reports_a_failure_in_a_short_paragraph(tmp_path):
     text = t.failures[0]
     lines = text.splitlines()
     assert len(lines) <= 7 and all(len(ln) <= 260 for ln in lines), text
-    assert lines[0] == "closest_hit_bit_identical failed for trail's own kernels:", text
+    assert lines[0] == "FAILED closest_hit_bit_identical (trail's own kernels):", text
     assert "ray 0" in text and "smallest case found: width 2, k 0" in text, text
     assert f"trail replay {path}" in text and path.exists() and path.parent == tmp_path
     assert "np.array" not in text and "Traceback" not in text  # the case stays in the file

@@ -47,7 +47,7 @@ from typing import Callable, Iterable, Optional, Sequence
 SOURCES = ("generated", "meshes")
 DEFAULT_DATABASE = ".hypothesis/examples"
 DEFAULT_OUT = "fuzz/found"
-DEFAULT_JAX_CACHE = ".hypothesis/jax-cache"
+DEFAULT_JAX_CACHE = "trail"  # trail's own compilation cache (trail.cache), as import trail sets it
 
 __all__ = ["Campaign", "Failure", "Observer", "Target", "check", "run_campaign", "targets"]
 
@@ -408,10 +408,15 @@ def _round_seed(seed: int, worker: int, rnd: int, target: Target) -> int:
 
 
 def _setup_jax(jax_cache: Optional[str]):
-    if not jax_cache:
+    """None or "trail": the compilation cache ``import trail`` turned on (trail.cache) stands;
+    "none": JAX's persistent cache off in this process; else the folder to use."""
+    if not jax_cache or jax_cache == "trail":
         return
     import jax
 
+    if jax_cache == "none":
+        jax.config.update("jax_enable_compilation_cache", False)
+        return
     pathlib.Path(jax_cache).mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(jax_cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -628,7 +633,8 @@ def run_campaign(*, minutes: Optional[float] = None, workers: int = 1, propertie
     ``max_examples``, exactly); ``round_seconds`` per target before moving on; ``min_round``
     the fewest examples of a round; ``shrink_seconds`` caps Hypothesis's shrinking of one
     failure (its default is 300 s); ``stop_on_failure`` ends the campaign after the first
-    failing round; ``jax_cache`` a persistent compilation cache folder shared by the workers;
+    failing round; ``jax_cache`` the persistent compilation cache of the campaign's processes
+    (None or "trail": trail's own, :mod:`trail.cache`; "none": off; else a folder);
     ``progress`` receives the live view every ``refresh`` seconds (and at the end);
     ``summary_path`` gets the summary as JSON; ``impl`` is the implementation fuzzed (a
     :class:`properties.Traversal` or its MODULE:NAME; None: trail's own kernels; worker
@@ -690,8 +696,7 @@ def run_campaign(*, minutes: Optional[float] = None, workers: int = 1, propertie
         config["database"] = database if not isinstance(database, (str, os.PathLike)) else str(database)
         config["strategy"] = strategy
         config["impl_object"] = None if isinstance(impl, str) or impl_spec is None else impl
-        if jax_cache:
-            _setup_jax(jax_cache)
+        _setup_jax(jax_cache)
         _work(0, config, handle, lambda: False)
     else:
         if strategy is not None:

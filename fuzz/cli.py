@@ -43,8 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--shrink-seconds", type=number(float, above=0), default=120.0,
                         help="cap on Hypothesis's shrinking of one failure (default 120)")
     parser.add_argument("--jax-cache", default=campaign.DEFAULT_JAX_CACHE,
-                        help="persistent JAX compilation cache shared by the workers "
-                             f"(default {campaign.DEFAULT_JAX_CACHE}; 'none' to disable)")
+                        help="persistent JAX compilation cache of the workers: 'trail' (default: "
+                             "trail's own, in the user cache folder; docs/building.md), a folder, "
+                             "or 'none' to disable")
     parser.add_argument("--refresh", type=number(float, above=0), default=None,
                         help="seconds between progress views (default 5 on a terminal, 60 otherwise)")
     parser.add_argument("--impl", default=None, metavar="MODULE:NAME",
@@ -61,7 +62,8 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     seed = args.seed if args.seed is not None else random.SystemRandom().randrange(2**31)
     database = None if str(args.database).lower() == "none" else args.database
-    jax_cache = None if str(args.jax_cache).lower() == "none" else os.path.abspath(args.jax_cache)
+    jax_cache = (str(args.jax_cache).lower() if str(args.jax_cache).lower() in ("none", "trail")
+                 else os.path.abspath(args.jax_cache))
     refresh = args.refresh if args.refresh is not None else (5.0 if sys.stdout.isatty() else 60.0)
     summary = args.summary or os.path.join(args.out, "campaign-summary.json")
     impl = getattr(args, "impl", None)

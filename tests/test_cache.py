@@ -14,6 +14,7 @@ import sys
 
 import pytest
 
+from fuzz import campaign
 from trail import cache
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -117,6 +118,24 @@ def test_a_cache_the_user_configured_stands(tmp_path):
     mine = tmp_path / "mine"
     r = child(tmp_path / "trail", JAX_COMPILATION_CACHE_DIR=str(mine), TRACE="0")
     assert r["folder"] == str(mine)
+
+
+def test_fuzz_campaigns_use_trails_cache(tmp_path):
+    """``trail fuzz --jax-cache``: "trail" (the default) keeps the folder import trail chose,
+    "none" turns JAX's cache off, a folder replaces it (fuzz.campaign._setup_jax, in a fresh
+    process as each worker is)."""
+    code = ("import sys, trail; from fuzz import campaign; from trail import cache; "
+            "campaign._setup_jax(sys.argv[1]); print(cache.folder())")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("TRAIL_COMPILATION_CACHE", "JAX_"))}
+    env.update(PYTHONPATH=str(ROOT), TRAIL_COMPILATION_CACHE_DIR=str(tmp_path / "trail"))
+    got = {}
+    for arg in ("trail", "none", str(tmp_path / "mine")):
+        r = subprocess.run([sys.executable, "-c", code, arg], env=env, cwd=ROOT, capture_output=True,
+                           text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        got[arg] = r.stdout.strip().splitlines()[-1]
+    assert got == {"trail": str(tmp_path / "trail"), "none": "None", str(tmp_path / "mine"): str(tmp_path / "mine")}
+    assert campaign.DEFAULT_JAX_CACHE == "trail"
 
 
 @pytest.mark.parametrize("platform,env,want", [

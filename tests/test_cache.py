@@ -120,6 +120,22 @@ def test_a_cache_the_user_configured_stands(tmp_path):
     assert r["folder"] == str(mine)
 
 
+def test_on_when_jax_compiled_before_import_trail(tmp_path):
+    """A process that compiled a program before ``import trail`` still writes trail's programs
+    to the folder: JAX builds its cache at the first compile that finds a folder set."""
+    code = ("import jax, jax.numpy as jnp; jax.jit(lambda x: x * 2)(jnp.ones(3)).block_until_ready(); "
+            "import trail; from jax._src import compilation_cache as cc; "
+            "jax.jit(lambda x: jnp.sin(x) + 1)(jnp.ones(5)).block_until_ready(); "
+            "print(cc.is_cache_used(jax.devices()[0].client))")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("TRAIL_COMPILATION_CACHE", "JAX_"))}
+    env.update(PYTHONPATH=str(ROOT), TRAIL_COMPILATION_CACHE_DIR=str(tmp_path),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "True" and entries(tmp_path), (r.stdout, entries(tmp_path))
+
+
 def test_fuzz_campaigns_use_trails_cache(tmp_path):
     """``trail fuzz --jax-cache``: "trail" (the default) keeps the folder import trail chose,
     "none" turns JAX's cache off, a folder replaces it (fuzz.campaign._setup_jax, in a fresh

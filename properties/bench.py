@@ -55,6 +55,13 @@ What each timed region contains (also in every row's ``timed_region``, see :data
   trail.bench/2 this was the ``embree`` row; it is kept so the difference stays visible.
   The accuracy metrics use this wrapper's answers (same rays, same Embree).
 
+Scenes. A mesh is seen from outside (the camera frames its bounding sphere), so some camera
+rays miss; ``room`` (:func:`trail.scene.room`: 1,031,040 triangles of posed copies of the
+embedded meshes in a closed room) is seen from inside (:func:`scene_rays`), where every ray
+hits. Hits and misses apart: where some rays of a kind hit and some miss (by F's answer), the
+main rows are also timed on each part alone, as the kinds ``camera hits`` and ``camera
+misses`` (and so on; shadow rays: occluded or not), so that no ratio rides on cheap misses.
+
 Lanes. All rays of a kind go to one call (``batch``, default "auto": all rays), which runs them
 through ``lanes`` persistent lanes (:mod:`trail.lanes`: a finished lane takes the next waiting
 ray, so the loop's iterations track the mean number of steps). The ``R(K) lockstep`` and
@@ -226,18 +233,37 @@ def subset_indices(rays: int, n: int) -> np.ndarray:
     return (np.arange(n, dtype=np.int64) * (rays // n)) if n > 0 else np.zeros(0, np.int64)
 
 
-def make_rays(vertices, faces, kind: str, n: int, *, seed: int = 0) -> RaySet:
-    """``n`` rays of ``kind`` (one of :data:`KINDS`) for the mesh, deterministic given ``seed``."""
+def scene_rays(name) -> dict:
+    """Keyword arguments of each ray kind's generator for the scene named ``name`` ({} for a
+    mesh seen from outside, the default). The built ``room`` (:func:`trail.scene.room`) is seen
+    from inside: the camera at ``ROOM_EYE`` looking along ``ROOM_LOOK``, diffuse rays leaving
+    the surfaces' front side (the walls face inward), shadow rays toward ``ROOM_LIGHT``; in
+    that closed room every ray of every kind hits something (shadow rays: most are lit)."""
+    from trail import scene
+
+    if isinstance(name, str) and name.lower() == "room":
+        return {"camera": {"eye": scene.ROOM_EYE, "look": scene.ROOM_LOOK,
+                           "fov": scene.ROOM_FOV_DEGREES},
+                "diffuse": {"side": "front"},
+                "shadow": {"light": np.asarray(scene.ROOM_LIGHT, np.float64)}}
+    return {}
+
+
+def make_rays(vertices, faces, kind: str, n: int, *, seed: int = 0, scene=None) -> RaySet:
+    """``n`` rays of ``kind`` (one of :data:`KINDS`) for the mesh, deterministic given ``seed``;
+    ``scene``: the scene's name, for the rays of a scene seen from inside (:func:`scene_rays`:
+    ``"room"``), else the default ones."""
     from . import rays
 
+    kw = scene_rays(scene).get(kind, {})
     if kind == "camera":
-        o, d = rays.camera_rays(vertices, n, seed=seed)
+        o, d = rays.camera_rays(vertices, n, seed=seed, **kw)
         return RaySet(kind, o, d, None)
     if kind == "diffuse":
-        o, d = rays.surface_rays(vertices, faces, n, seed=seed)
+        o, d = rays.surface_rays(vertices, faces, n, seed=seed, **kw)
         return RaySet(kind, o, d, None)
     if kind == "shadow":
-        o, d, tmax = rays.shadow_rays(vertices, faces, n, seed=seed)
+        o, d, tmax = rays.shadow_rays(vertices, faces, n, seed=seed, **kw)
         return RaySet(kind, o, d, tmax)
     raise ValueError(f"kind={kind!r} is not one of {KINDS}")
 
@@ -610,6 +636,9 @@ def _load_mesh(mesh):
     if isinstance(mesh, (tuple, list)) and len(mesh) == 2:
         v, f = mesh
         return "mesh", None, np.asarray(v, np.float64), np.asarray(f, np.int32)
+    if isinstance(mesh, str) and mesh.lower() in scene.BUILT:
+        v, f = scene.load(mesh)
+        return mesh.lower(), None, v, f
     path = scene.scene_path(mesh)
     v, f = scene.load(mesh)
     name = str(mesh) if isinstance(mesh, str) and str(mesh).lower() in scene.SCENES else path.stem
@@ -627,11 +656,12 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
               repeats: int = 3, stats: bool = True, accuracy_rays: int = DEFAULT_ACCURACY_RAYS,
               variants: bool = True, batch="auto", lanes: Optional[int] = None,
               out_dir=DEFAULT_OUT_DIR, plots: bool = True, seed: int = 0,
-              verbose: bool = True) -> dict:
+              verbose: bool = True, split: bool = True) -> dict:
     """Benchmark every configuration on the same rays; returns the result dict and writes it.
 
     Args:
-      mesh: None (the embedded bunny), an embedded scene name, a mesh file path, or a
+      mesh: None (the embedded bunny), an embedded scene name, a built one (``"room"``:
+        :func:`trail.scene.room`, seen from inside, :func:`scene_rays`), a mesh file path, or a
         ``(vertices, faces)`` pair.
       rays: rays per kind. width: BVH width. ks: short-stack sizes of R(k).
       kinds: ray kinds, a subset of :data:`KINDS`.
@@ -650,6 +680,9 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
         the baseline before persistent lanes, measured in the same run.
       out_dir: where JSON and PNG files go (None: write nothing).
       plots: write the PNG plots. seed: ray seed. verbose: print progress and the table.
+      split: where some rays of a kind hit and some miss (by F's answer), also time R(k), F,
+        F+cull and both Embree rows on each part alone, as the kinds "<kind> hits" and
+        "<kind> misses" (shadow rays: occluded or not), so that no figure rides on misses.
     """
     import jax
     import jax.numpy as jnp
@@ -702,7 +735,7 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
                    "brute_max_tris": brute_max_tris, "brute_rays": brute_rays if brute else 0,
                    "seed": seed, "dtype": "float32", "accuracy_k": big, "variants": variants,
                    "batch": batch, "lanes": api._check_lanes(lanes),
-                   "lockstep_batch": LOCKSTEP_BATCH},
+                   "lockstep_batch": LOCKSTEP_BATCH, "split": split},
         "machine": machine_info(),
         "kinds": {},
         "accuracy": {},
@@ -711,10 +744,10 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
     _log(verbose, f"[bench] {name}: {len(f)} triangles, width {width}, depth {bvh.depth}, "
                   f"{bvh.num_nodes} nodes; {rays} rays per kind; backend {jax.default_backend()} "
                   f"{jax.devices()}")
-    raysets, hits = {}, {}
-    for kind in kinds:
-        rs = make_rays(v, f, kind, rays, seed=seed)
-        raysets[kind] = rs
+
+    def time_kind(label, rs, cfgs, extra):
+        """Time ``cfgs`` on the ray set ``rs``; the rows go to result["kinds"][label]."""
+        n = len(rs)
         dt = bvh.tri.dtype
         o, d = jnp.asarray(rs.origins, dt), jnp.asarray(rs.directions, dt)
         tmax = None if rs.tmax is None else jnp.asarray(rs.tmax, dt)
@@ -722,15 +755,15 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
         chunks = split_rays(o, d, tmax, batch)
         lock_chunks = split_rays(o, d, tmax, LOCKSTEP_BATCH)
         jax.block_until_ready((chunks, lock_chunks))
-        rows, hits[kind] = {}, {}
-        for cfg in configurations(ks, rs.query, brute=brute, variants=variants):
+        rows, out_hits = {}, {}
+        for cfg in cfgs:
             if cfg.kind == "embree" and embree is None:
                 continue
             if cfg.kind == "trail":
                 ch = lock_chunks if cfg.lockstep else chunks
                 tree = cbvh if cfg.compressed else bvh
                 fn = (lambda c=cfg, ch=ch, tree=tree: batched_call(c, tree, ch, rs.query, lanes=lanes))
-                row, hit = time_calls(fn, repeats=repeats, n_rays=rays, block=jax.block_until_ready,
+                row, hit = time_calls(fn, repeats=repeats, n_rays=n, block=jax.block_until_ready,
                                       cache_size=api._trace._cache_size)
                 t, prim, _ = concat_hits(hit)
                 if stats:
@@ -740,7 +773,7 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
                                                    else None)
             elif cfg.name == EMBREE:
                 fn = embree_call(embree, rs)
-                row, out = time_calls(fn, repeats=repeats, n_rays=rays, threads=True)
+                row, out = time_calls(fn, repeats=repeats, n_rays=n, threads=True)
                 if rs.query == "any":
                     prim = np.where(np.asarray(out) != -1, 0, -1)
                     t = np.where(prim >= 0, 0.0, np.inf)
@@ -753,14 +786,14 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
                     fn = (lambda: embree.any_hit(rs.origins, rs.directions, tmax=tm))
                 else:
                     fn = (lambda: embree.closest_hit(rs.origins, rs.directions, tmax=tm))
-                row, hit = time_calls(fn, repeats=repeats, n_rays=rays, threads=True)
+                row, hit = time_calls(fn, repeats=repeats, n_rays=n, threads=True)
                 if rs.query == "any":
                     prim, t = np.where(hit, 0, -1), np.where(hit, 0.0, np.inf)
                 else:
                     prim, t = hit.prim, hit.t
             else:  # brute force, on every (rays // brute_rays)-th ray, in batches
-                nb = min(rays, brute_rays)
-                sub = jnp.asarray(subset_indices(rays, nb))
+                nb = min(n, brute_rays)
+                sub = jnp.asarray(subset_indices(n, nb))
                 ob, db = o[sub], d[sub]
 
                 def fn(ob=ob, db=db, nb=nb):
@@ -772,19 +805,39 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
                                         cache_size=api._trace._cache_size)
                 prim = np.concatenate([np.asarray(p.prim) for p in parts])
                 t = np.concatenate([np.asarray(p.t) for p in parts])
-                row["ray_indices"] = f"every {rays // nb}-th ray"
-            idx = subset_indices(rays, len(prim)) if len(prim) < rays else None
-            hits[kind][cfg.name] = (np.asarray(t), np.asarray(prim), idx)
+                row["ray_indices"] = f"every {n // nb}-th ray"
+            idx = subset_indices(n, len(prim)) if len(prim) < n else None
+            out_hits[cfg.name] = (np.asarray(t), np.asarray(prim), idx)
             row["config"] = dataclasses.asdict(cfg)
             row["timed_region"] = TIMED.get(cfg.name, TIMED.get(cfg.kind))
             rows[cfg.name] = row
-            _log(verbose, f"[bench] {kind:8s} {cfg.name:16s} {row['rays_per_s']:12.0f} rays/s  "
+            _log(verbose, f"[bench] {label:8s} {cfg.name:16s} {row['rays_per_s']:12.0f} rays/s  "
                           f"first call {row['first_call_s']:.2f} s")
-        _check_agreement(rows, hits[kind], canon, rs.query)
-        result["kinds"][kind] = {"rays": rays, "query": rs.query, "rows": rows,
-                                 "hit_rate": float(np.mean(hits[kind]["F"][1] >= 0)),
-                                 "ratios": ratios(rows, ks, big),
-                                 "cpu_ratios": ratios(rows, ks, big, "rays_per_cpu_s")}
+        _check_agreement(rows, out_hits, canon, rs.query)
+        result["kinds"][label] = {"rays": n, "query": rs.query, "rows": rows,
+                                  "hit_rate": float(np.mean(out_hits["F"][1] >= 0)),
+                                  "ratios": ratios(rows, ks, big),
+                                  "cpu_ratios": ratios(rows, ks, big, "rays_per_cpu_s"), **extra}
+        return out_hits
+
+    raysets, hits = {}, {}
+    for kind in kinds:
+        rs = make_rays(v, f, kind, rays, seed=seed, scene=name)
+        raysets[kind] = rs
+        hits[kind] = time_kind(kind, rs, configurations(ks, rs.query, brute=brute, variants=variants), {})
+        if split:
+            # the same rays cut by F's answer: no figure of the hit rays rides on cheap misses
+            hit = canon_of(hits[kind]["F"][1], canon) >= 0
+            if 0 < hit.sum() < len(hit):
+                cfgs = [c for c in configurations(ks, rs.query, brute=False, variants=False)
+                        if not c.lockstep]
+                for part, mask in (("hits", hit), ("misses", ~hit)):
+                    _log(verbose, f"[bench] {kind} {part}: {int(mask.sum())} of {rays} rays")
+                    time_kind(f"{kind} {part}", rs.take(np.flatnonzero(mask)), cfgs,
+                              {"subset_of": kind, "subset": part,
+                               "subset_rule": "the rays on which F " + (
+                                   "hits" if part == "hits" else "misses")
+                               + (" (shadow: is occluded)" if rs.query == "any" else "")})
     if accuracy_rays and accuracy_rays > 0:
         result["accuracy"] = _accuracy(v, f, raysets, hits, result, canon, width=width, k=big,
                                        n=min(rays, int(accuracy_rays)), repeats=repeats,
@@ -1071,7 +1124,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     from trail.cli import number
 
     parser.add_argument("mesh", nargs="?", default=None,
-                        help="embedded scene name (bunny, fandisk, ...) or mesh file; default bunny")
+                        help="embedded scene name (bunny, fandisk, ...), room (1M triangles, "
+                             "seen from inside), or mesh file; default bunny")
     parser.add_argument("--rays", type=number(int, least=1), default=DEFAULT_RAYS, help="rays per kind (default 2**20)")
     parser.add_argument("--width", type=number(int, least=2, most=16), default=6, help="BVH width (default 6)")
     parser.add_argument("--ks", type=_int_list, default=DEFAULT_KS,
@@ -1096,6 +1150,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     parser.add_argument("--out-dir", default=DEFAULT_OUT_DIR, help="output folder (default out/bench)")
     parser.add_argument("--seed", type=int, default=0, help="ray seed")
+    parser.add_argument("--no-split", action="store_true",
+                        help="do not time the rays that hit and those that miss apart")
     parser.add_argument("--quiet", action="store_true", help="print only the table")
     return parser
 
@@ -1107,7 +1163,8 @@ def run_from_args(args: argparse.Namespace) -> int:
                        accuracy_rays=args.accuracy_rays, variants=not args.no_variants,
                        batch="auto" if args.batch is None else args.batch, lanes=args.lanes,
                        out_dir=args.out_dir,
-                       plots=not args.no_plots, seed=args.seed, verbose=not args.quiet)
+                       plots=not args.no_plots, seed=args.seed, verbose=not args.quiet,
+                       split=not args.no_split)
     if args.quiet:
         print(format_table(result))
     print(f"wrote {result['files'].get('json')}")

@@ -87,20 +87,24 @@ def _scale(v):
 
 # ----------------------------------------------------------------------------- camera
 
-def _camera(v, fov):
-    lo, hi, diag = _bounds(v)
-    centre = (lo + hi) / 2
-    back = _unit(np.asarray(VIEW, np.float64)[None])[0]   # camera looks along -back
+def _camera(v, fov, eye=None, look=None):
     half = np.radians(fov) / 2
-    eye = centre + back * (diag / 2) / np.sin(half)        # the bounding sphere just fits
+    if eye is None:
+        lo, hi, diag = _bounds(v)
+        centre = (lo + hi) / 2
+        back = _unit(np.asarray(VIEW, np.float64)[None])[0]   # camera looks along -back
+        eye = centre + back * (diag / 2) / np.sin(half)        # the bounding sphere just fits
+    else:  # a camera placed by the caller (e.g. inside a closed room)
+        eye = np.asarray(eye, np.float64)
+        back = -_unit(np.asarray(look, np.float64)[None])[0]
     right = _unit(np.cross(np.asarray(UP, np.float64), back)[None])[0]
     up = np.cross(back, right)
     return eye, -back, right, up, np.tan(half)
 
 
-def _pixel_rays(v, width, height, px, py, fov):
+def _pixel_rays(v, width, height, px, py, fov, eye=None, look=None):
     """Rays through image positions px in [0, width), py in [0, height) (py = 0 at the top)."""
-    eye, forward, right, up, t = _camera(v, fov)
+    eye, forward, right, up, t = _camera(v, fov, eye, look)
     sx = (2 * px / width - 1) * t * (width / height)
     sy = (1 - 2 * py / height) * t
     d = _unit(forward[None] + sx[:, None] * right[None] + sy[:, None] * up[None])
@@ -128,10 +132,13 @@ def camera_grid(vertices, width: int, height: int, *, fov: float = FOV_DEGREES):
     return _pixel_rays(v, width, height, px + 0.5, py + 0.5, fov)
 
 
-def camera_rays(vertices, n: int, *, seed: int = 0, fov: float = FOV_DEGREES):
+def camera_rays(vertices, n: int, *, seed: int = 0, fov: float = FOV_DEGREES, eye=None,
+                look=None):
     """``n`` primary rays of the pinhole camera of :func:`camera_grid`, on a grid of
     ``w = ceil(sqrt(n))`` by ``h = ceil(n / w)`` pixels: ``n`` pixels evenly spread over the
     grid in row-major order, each ray through a uniformly jittered point of its pixel.
+    ``eye`` and ``look`` ([3] each, both or neither) place the camera instead: at ``eye``,
+    looking along ``look`` (+y up), e.g. inside a closed scene.
 
     Returns:
       ``(origins, directions)``, float64 [n, 3], directions of unit length.
@@ -144,8 +151,10 @@ def camera_rays(vertices, n: int, *, seed: int = 0, fov: float = FOV_DEGREES):
     h = -(-n // w)
     pixel = (np.arange(n) * (w * h)) // n
     py, px = np.divmod(pixel, w)
+    if (eye is None) != (look is None):
+        raise ValueError("eye and look are given together or not at all")
     jitter = np.random.default_rng(seed).random((n, 2))
-    return _pixel_rays(v, w, h, px + jitter[:, 0], py + jitter[:, 1], fov)
+    return _pixel_rays(v, w, h, px + jitter[:, 0], py + jitter[:, 1], fov, eye, look)
 
 
 # ----------------------------------------------------------------------------- random

@@ -48,7 +48,9 @@ def test_bench_writes_json_with_documented_keys(bench_result):
         assert key in data["machine"], key
     for dist in ("jax", "numpy", "embreex"):
         assert data["machine"]["versions"][dist], dist
-    assert set(data["kinds"]) == {"camera", "shadow"}
+    # each kind, and its rays that hit and those that miss timed apart (the piece is open)
+    assert set(data["kinds"]) == {"camera", "shadow", "camera hits", "camera misses",
+                                  "shadow hits", "shadow misses"}
     camera = data["kinds"]["camera"]["rows"]
     assert {"R(0)", "R(5)", "F", "F+cull", "embree", "brute"} <= set(camera)
     assert {"R(0)", "R(5)", "F", "embree"} <= set(data["kinds"]["shadow"]["rows"])
@@ -61,6 +63,13 @@ def test_bench_writes_json_with_documented_keys(bench_result):
         for ratio in ("R(5)/embree", "R(5)/F", "R(0)/F", "F/embree"):
             assert ratio in kr["ratios"] and kr["ratios"][ratio] > 0, ratio
     assert camera["brute"]["rays"] == 128
+    for kind in ("camera", "shadow"):
+        whole, hit, miss = (data["kinds"][k] for k in (kind, f"{kind} hits", f"{kind} misses"))
+        assert hit["rays"] + miss["rays"] == whole["rays"] == N_RAYS
+        assert hit["hit_rate"] == 1.0 and miss["hit_rate"] == 0.0
+        assert hit["subset_of"] == miss["subset_of"] == kind
+        assert {"R(0)", "R(5)", "F", "embree", "embree (oracle)"} <= set(hit["rows"])
+        assert all(row["rays"] == hit["rays"] for row in hit["rows"].values())
     # the embree row times embreex's own call; the oracle wrapper is a row of its own
     for kind in ("camera", "shadow"):
         rows = data["kinds"][kind]["rows"]
@@ -87,6 +96,46 @@ def test_bench_trail_configurations_agree_with_F(bench_result):
                 assert row["t_differs_from_F"] == 0, (kind, name)
     # the mesh is a piece of a surface: some camera rays hit it, some miss
     assert 0 < bench_result["kinds"]["camera"]["hit_rate"] < 1
+
+
+def test_room_is_closed_deterministic_and_every_ray_hits():
+    """The benchmark's room (trail.scene.room) scaled down (6 copies, coarse walls) and seen
+    from inside as the bench sees it: every camera and diffuse ray hits, and rays from anywhere
+    in the room's empty middle in any direction hit its walls (it is closed); the full room has
+    over a million triangles, all inside the walls, and is the same on every build."""
+    import trail
+
+    v, f = scene.room({"torus": 3, "fandisk": 3}, quad=2.0)
+    bvh = trail.build(v, f, width=6)
+    for kind in ("camera", "diffuse"):
+        rs = bench.make_rays(v, f, kind, N_RAYS, seed=1, scene="room")
+        hit = trail.closest_hit(bvh, rs.origins.astype(np.float32),
+                                rs.directions.astype(np.float32), stack_size=5)
+        assert np.all(np.asarray(hit.prim) >= 0), kind
+    # the camera looks from inside: its rays start at ROOM_EYE; outside the room's box they
+    # would start off the walls (the default camera frames the bounding sphere from outside)
+    cam = bench.make_rays(v, f, "camera", 4, scene="room")
+    np.testing.assert_array_equal(cam.origins, np.broadcast_to(scene.ROOM_EYE, (4, 3)))
+    walls_v, walls_f = scene._walls(2.0)
+    walls = trail.build(walls_v, walls_f, width=6)
+    rng = np.random.default_rng(0)
+    o = np.asarray(scene.ROOM_EYE) + rng.uniform(-1.9, 1.9, (N_RAYS, 3))
+    d = rng.standard_normal((N_RAYS, 3))
+    hit = trail.closest_hit(walls, o.astype(np.float32), d.astype(np.float32), stack_size=5)
+    assert np.all(np.asarray(hit.prim) >= 0)
+    # without a wall there is a way out: the check above can fail
+    open_f = walls_f[np.any(walls_v[walls_f][:, :, 1] < 8.0, axis=1)]  # no ceiling
+    hit = trail.closest_hit(trail.build(walls_v, open_f, width=6), o.astype(np.float32),
+                            d.astype(np.float32), stack_size=5)
+    assert np.any(np.asarray(hit.prim) < 0)
+    big_v, big_f = scene.load("room")
+    assert len(big_f) >= 1_000_000 and big_f.max() < len(big_v)
+    assert np.all(big_v >= 0) and np.all(big_v <= np.asarray(scene.ROOM_SIZE))
+    # a fresh build, past the per-process cache
+    again_v, again_f = scene._room.__wrapped__(tuple(sorted(scene.ROOM_COPIES.items())),
+                                               scene.ROOM_WALL_QUAD)
+    np.testing.assert_array_equal(big_v, again_v)
+    np.testing.assert_array_equal(big_f, again_f)
 
 
 def test_bench_table_and_plots(bench_result):

@@ -7,9 +7,14 @@ separate processes (scripts/ab_speed.py) do not; the parts are those of scripts/
     mkdir -p out/before && git archive <commit> | tar -x -C out/before
     PYTHONPATH=$PWD python scripts/ab_inprocess.py out/before --rounds 40
 
+    PYTHONPATH=$PWD python scripts/ab_inprocess.py out/before --mesh room --traversals-only \
+        --kinds camera,diffuse --rounds 10        # the 1M-triangle room, seen from inside
+
 Prints ns per lane (parts: 1024 camera rays, ITER iterations in one jitted loop) or per ray
-(traversals: 65,536 rays), and each tree's ratio to the first one given; and whether the
-traversals return the same bits (t, prim and, for all hits, n_hits) as this tree.
+(traversals: ``--rays`` rays, default 65,536), and each tree's ratio to the first one given
+(best against best), with the spread of the per-round ratios (median [min, max] of each round's
+time over the first tree's in the same round); and whether the traversals return the same bits
+(t, prim and, for all hits, n_hits) as this tree.
 """
 import argparse
 import importlib
@@ -43,9 +48,25 @@ def load(trees):
     return out
 
 
-def parts(P, v, f, o, d):
+def parts(P, v, f, o, d, a):
     """{name: (call, count)} for one package."""
     bvh = P.build(v, f, width=6)
+    out = {} if a.traversals_only else micro_parts(P, bvh, o, d)
+    from properties import bench
+
+    for kind in a.kinds.split(","):
+        rs = bench.make_rays(v, f, kind, a.rays, scene=a.mesh)
+        oo, dd = jnp.asarray(rs.origins, jnp.float32), jnp.asarray(rs.directions, jnp.float32)
+        out[f"{kind} closest R(5)"] = (lambda oo=oo, dd=dd: jax.block_until_ready(
+            P.closest_hit(bvh, oo, dd, stack_size=5)), len(oo))
+        if a.all_hits:
+            out[f"{kind} all R(5)"] = (lambda oo=oo, dd=dd: jax.block_until_ready(
+                P.all_hits(bvh, oo, dd, stack_size=5)), len(oo))
+    return out
+
+
+def micro_parts(P, bvh, o, d):
+    """The leaf visit and the triangle test alone, in jitted loops of ITER iterations."""
     I, visit = P.intersect, P.visit
     rays = jax.vmap(I.make_ray)(o, d, jnp.zeros(LANES), jnp.full(LANES, jnp.inf))
     rng = np.random.default_rng(0)
@@ -71,15 +92,6 @@ def parts(P, v, f, o, d):
     for name, body, init in (("visit_leaf watertight", leaf, (leafref, q0)), ("triangle test", test, (rows, jnp.zeros(LANES)))):
         loop = jax.jit(lambda c, body=body: jax.lax.fori_loop(0, ITER, lambda i, c: body(c), c))
         out[name] = (lambda loop=loop, init=init: jax.block_until_ready(loop(init)), ITER * LANES)
-    from properties import bench
-
-    for kind in ("camera", "diffuse"):
-        rs = bench.make_rays(v, f, kind, 65536)
-        oo, dd = jnp.asarray(rs.origins, jnp.float32), jnp.asarray(rs.directions, jnp.float32)
-        out[f"{kind} closest R(5)"] = (lambda oo=oo, dd=dd: jax.block_until_ready(
-            P.closest_hit(bvh, oo, dd, stack_size=5)), len(oo))
-        out[f"{kind} all R(5)"] = (lambda oo=oo, dd=dd: jax.block_until_ready(
-            P.all_hits(bvh, oo, dd, stack_size=5)), len(oo))
     return out
 
 
@@ -87,31 +99,44 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("trees", nargs="+", help="other source trees (folders holding trail/)")
     ap.add_argument("--rounds", type=int, default=40)
+    ap.add_argument("--mesh", default="bunny", help="embedded or built scene (room), or a file")
+    ap.add_argument("--rays", type=int, default=65536, help="rays per traversal")
+    ap.add_argument("--kinds", default="camera,diffuse", help="ray kinds of the traversals")
+    ap.add_argument("--traversals-only", action="store_true", help="skip the leaf and triangle parts")
+    ap.add_argument("--no-all-hits", dest="all_hits", action="store_false", help="skip all_hits")
     a = ap.parse_args()
     pk = load(a.trees)
     from properties import rays as trays
 
-    v, f = pk["this"].load("bunny")
+    v, f = pk["this"].load(a.mesh)
     o, d = (jnp.asarray(x, jnp.float32) for x in trays.camera_rays(v, LANES, seed=0))
-    calls = {label: parts(P, v, f, o, d) for label, P in pk.items()}
+    calls = {label: parts(P, v, f, o, d, a) for label, P in pk.items()}
     names = list(calls["this"])
     results = {}
     for label in calls:  # compile, and the answers for the bit check
         for name in names:
             results[(label, name)] = calls[label][name][0]()
     best = {(label, name): np.inf for label in calls for name in names}
+    rounds = {(label, name): [] for label in calls for name in names}
     for _ in range(a.rounds):
         for name in names:
             for label in calls:
                 t0 = time.process_time()
                 calls[label][name][0]()
-                best[(label, name)] = min(best[(label, name)], time.process_time() - t0)
+                dt = time.process_time() - t0
+                rounds[(label, name)].append(dt)
+                best[(label, name)] = min(best[(label, name)], dt)
     first = str(a.trees[0])
     labels = list(calls)
     print("| part | " + " | ".join(labels) + " |\n|---|" + "---:|" * len(labels))
     for name in names:
         n = calls["this"][name][1]
-        cells = [f"{best[(lb, name)] / n * 1e9:.1f} ns ({best[(lb, name)] / best[(first, name)]:.3f})" for lb in labels]
+        def spread(lb):
+            r = np.asarray(rounds[(lb, name)]) / np.asarray(rounds[(first, name)])
+            return f"; rounds {np.median(r):.3f} [{r.min():.3f}, {r.max():.3f}]" if lb != first else ""
+
+        cells = [f"{best[(lb, name)] / n * 1e9:.1f} ns ({best[(lb, name)] / best[(first, name)]:.3f}{spread(lb)})"
+                 for lb in labels]
         print(f"| {name} | " + " | ".join(cells) + " |")
     for name in (x for x in names if "R(5)" in x):
         mine = results[("this", name)]

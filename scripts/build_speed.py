@@ -5,6 +5,10 @@ commit, through its Python API, Python overhead included), in the same run, on o
     python scripts/build_speed.py                         # shared scenes + icosphere(8), widths 2 4 8
     python scripts/build_speed.py --meshes bunny.ply --widths 6 --no-sphere
     python scripts/build_speed.py --methods sah ploc morton --widths 8 --quality   # builders side by side
+    python scripts/build_speed.py --meshes room --widths 6 --no-sphere --methods sah   # 1M triangles
+
+``--meshes`` takes files of the shared scenes' folder, embedded scene names (bunny, ...) and
+built ones (room: :func:`trail.scene.room`, 1,031,040 triangles).
 
 ``sah-numpy`` (a default row): the default build with the numpy level loops it had before the
 compiled ones (``trail.build(..., compiled=False)``), which must give the same BVH (the run
@@ -97,7 +101,7 @@ def first_build_s() -> float:
     return trail_build_s(np.asarray(m.vertices), np.asarray(m.faces), 4)[0]
 
 
-def quality(v, f, bvh, method, n_rays):
+def quality(v, f, bvh, method, n_rays, name=None):
     """(SAH cost of the binary tree, {ray kind: (mean steps of F, mean steps of R(5))})."""
     import importlib
 
@@ -112,7 +116,7 @@ def quality(v, f, bvh, method, n_rays):
               "ploc": lambda: tb.binary_ploc(lo, hi)}[method]()
     steps = {}
     for kind in ("camera", "diffuse"):
-        r = make_rays(v, f, kind, n_rays, seed=0)
+        r = make_rays(v, f, kind, n_rays, seed=0, scene=name)
         full = trail.closest_hit_full_stack(bvh, r.origins, r.directions, stats=True)
         short = trail.closest_hit(bvh, r.origins, r.directions, stack_size=5, stats=True)
         steps[kind] = tuple(float(np.asarray(h.stats.steps).mean()) for h in (full, short))
@@ -131,7 +135,8 @@ def meshes(names, sphere):
     from trail import scene
 
     for name in names:
-        v, f = scene.load(str(SCENES / name))
+        known = name.lower() in scene.BUILT or name.lower() in scene.SCENES
+        v, f = scene.load(name if known else str(SCENES / name))
         yield name, v, f
     if sphere:
         m = trimesh.creation.icosphere(subdivisions=8)
@@ -193,7 +198,7 @@ def main(argv=None):
             print(f"{name:22s} {n:10d} {method:>9s} {n / emb:12.0f} " + " ".join(cols), flush=True)
             print(f"{'':22s} bytes per triangle (nodes + triangles): " + ", ".join(mem), flush=True)
             if args.quality and method != "sah-numpy":  # (the same trees as "sah")
-                cost, steps = quality(v, f, first, method, args.rays)
+                cost, steps = quality(v, f, first, method, args.rays, name)
                 print(f"{'':22s} SAH cost {cost:.2f}; mean steps F / R(5), w{args.widths[0]}: " +
                       ", ".join(f"{k} {a:.1f} / {b:.1f}" for k, (a, b) in steps.items()), flush=True)
 

@@ -4,6 +4,7 @@ the compiled pool loop: how many loops (fusions) XLA makes of one iteration and 
 elementwise operations each lane costs in them.
 
     python scripts/step_profile.py bunny --lanes 2048
+    python scripts/step_profile.py room          # the 1M-triangle room, its rays from inside
 
 Each part runs ITER times inside one jitted fori_loop whose inputs change every iteration (so
 that XLA cannot hoist the work out of the loop); the best of 5 calls, in process CPU time, is
@@ -25,7 +26,6 @@ from trail import api, buckets, restart, visit
 from trail import intersect as I
 from trail.bvh import LEAF
 from properties import bench
-from properties import rays as trays
 
 ITER = 200
 
@@ -82,7 +82,8 @@ def main():
     v, f = trail.load(a.mesh)
     bvh = buckets.bucket(trail.build(v, f, width=a.width))
     L = a.lanes
-    o, d = trays.camera_rays(v, L, seed=0)
+    cam = bench.make_rays(v, f, "camera", L, scene=a.mesh)  # room: from inside
+    o, d = cam.origins, cam.directions
     rays = jax.vmap(I.make_ray)(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32),
                                 jnp.zeros(L), jnp.full(L, jnp.inf))
     rng = np.random.default_rng(0)
@@ -125,7 +126,7 @@ def main():
 
     # the compiled pool: one iteration's fusions and ops per lane
     n_rays = 8 * L
-    rs = bench.make_rays(v, f, "camera", n_rays)
+    rs = bench.make_rays(v, f, "camera", n_rays, scene=a.mesh)
     args = (bvh, jnp.asarray(rs.origins, jnp.float32), jnp.asarray(rs.directions, jnp.float32),
             jnp.zeros(n_rays, jnp.float32), jnp.full(n_rays, jnp.inf, jnp.float32))
     hlo = api._trace.lower(*args, algorithm="restart", k=a.k, cull="none", intersector="watertight",
@@ -141,7 +142,7 @@ def main():
         print(f"| a batch of leaf lanes ({width} lanes) | {n} | {ops:.0f} per leaf lane |")
     print("\n| rays | R(k) iterations per ray | leaf share of iterations |\n|---|---:|---:|")
     for k in bench.KINDS:
-        rs = bench.make_rays(v, f, k, 16384)
+        rs = bench.make_rays(v, f, k, 16384, scene=a.mesh)
         oo, dd = jnp.asarray(rs.origins, jnp.float32), jnp.asarray(rs.directions, jnp.float32)
         tm = None if rs.tmax is None else jnp.asarray(rs.tmax, jnp.float32)
         fn = trail.any_hit if k == "shadow" else trail.closest_hit

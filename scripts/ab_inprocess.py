@@ -59,6 +59,10 @@ def parts(P, v, f, o, d, a):
         oo, dd = jnp.asarray(rs.origins, jnp.float32), jnp.asarray(rs.directions, jnp.float32)
         out[f"{kind} closest R(5)"] = (lambda oo=oo, dd=dd: jax.block_until_ready(
             P.closest_hit(bvh, oo, dd, stack_size=5)), len(oo))
+        if a.compressed:  # lever: the 8-bit child boxes of trail.compress, same rays
+            cb = P.compress(bvh)
+            out[f"{kind} closest R(5) compressed"] = (lambda oo=oo, dd=dd, cb=cb: jax.block_until_ready(
+                P.closest_hit(cb, oo, dd, stack_size=5)), len(oo))
         if a.all_hits:
             out[f"{kind} all R(5)"] = (lambda oo=oo, dd=dd: jax.block_until_ready(
                 P.all_hits(bvh, oo, dd, stack_size=5)), len(oo))
@@ -104,6 +108,8 @@ def main():
     ap.add_argument("--kinds", default="camera,diffuse", help="ray kinds of the traversals")
     ap.add_argument("--traversals-only", action="store_true", help="skip the leaf and triangle parts")
     ap.add_argument("--no-all-hits", dest="all_hits", action="store_false", help="skip all_hits")
+    ap.add_argument("--compressed", action="store_true",
+                    help="also R(5) over trail.compress's boxes, and its per-round ratio to R(5)")
     a = ap.parse_args()
     pk = load(a.trees)
     from properties import rays as trays
@@ -138,7 +144,13 @@ def main():
         cells = [f"{best[(lb, name)] / n * 1e9:.1f} ns ({best[(lb, name)] / best[(first, name)]:.3f}{spread(lb)})"
                  for lb in labels]
         print(f"| {name} | " + " | ".join(cells) + " |")
-    for name in (x for x in names if "R(5)" in x):
+    for name in (x for x in names if x.endswith(" compressed")):
+        plain = name[:-len(" compressed")]
+        for label in labels:
+            r = np.asarray(rounds[(label, name)]) / np.asarray(rounds[(label, plain)])
+            print(f"{name} / {plain}, {label}: best {best[(label, name)] / best[(label, plain)]:.3f}, "
+                  f"rounds {np.median(r):.3f} [{r.min():.3f}, {r.max():.3f}]")
+    for name in (x for x in names if "R(5)" in x and not x.endswith(" compressed")):
         mine = results[("this", name)]
         for label in labels[:-1]:
             other = results[(label, name)]

@@ -58,8 +58,8 @@ What each timed region contains (also in every row's ``timed_region``, see :data
 Scenes. A mesh is seen from outside (the camera frames its bounding sphere), so some camera
 rays miss; ``room`` (:func:`trail.scene.room`: 1,031,040 triangles of posed copies of the
 embedded meshes in a closed room) is seen from inside (:func:`scene_rays`), where every ray
-hits. Hits and misses apart: where some rays of a kind hit and some miss (by F's answer), the
-main rows are also timed on each part alone, as the kinds ``camera hits`` and ``camera
+hits. Hits and misses apart: where some rays of a kind hit and some miss (by F's answer),
+R(K), F and both Embree rows are also timed on each part alone, as the kinds ``camera hits`` and ``camera
 misses`` (and so on; shadow rays: occluded or not), so that no ratio rides on cheap misses.
 
 Lanes. All rays of a kind go to one call (``batch``, default "auto": all rays), which runs them
@@ -680,8 +680,8 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
         the baseline before persistent lanes, measured in the same run.
       out_dir: where JSON and PNG files go (None: write nothing).
       plots: write the PNG plots. seed: ray seed. verbose: print progress and the table.
-      split: where some rays of a kind hit and some miss (by F's answer), also time R(k), F,
-        F+cull and both Embree rows on each part alone, as the kinds "<kind> hits" and
+      split: where some rays of a kind hit and some miss (by F's answer), also time R(K), F
+        and both Embree rows on each part alone, as the kinds "<kind> hits" and
         "<kind> misses" (shadow rays: occluded or not), so that no figure rides on misses.
     """
     import jax
@@ -830,7 +830,7 @@ def run_bench(mesh=None, *, rays: int = DEFAULT_RAYS, width: int = 6,
             hit = canon_of(hits[kind]["F"][1], canon) >= 0
             if 0 < hit.sum() < len(hit):
                 cfgs = [c for c in configurations(ks, rs.query, brute=False, variants=False)
-                        if not c.lockstep]
+                        if c.name in (f"R({big})", "F", EMBREE, EMBREE_ORACLE)]
                 for part, mask in (("hits", hit), ("misses", ~hit)):
                     _log(verbose, f"[bench] {kind} {part}: {int(mask.sum())} of {rays} rays")
                     time_kind(f"{kind} {part}", rs.take(np.flatnonzero(mask)), cfgs,

@@ -60,7 +60,8 @@ def test_bench_writes_json_with_documented_keys(bench_result):
                 assert key in row, (kind, name, key)
             assert math.isfinite(row["rays_per_s"]) and row["rays_per_s"] > 0, (kind, name, row)
             assert row["first_call_s"] > 0 and row["best_s"] > 0
-        for ratio in ("R(5)/embree", "R(5)/F", "R(0)/F", "F/embree"):
+        # the hits and the misses apart: R(5), F and Embree only
+        for ratio in ("R(5)/embree", "R(5)/F", "F/embree") + (() if "subset_of" in kr else ("R(0)/F",)):
             assert ratio in kr["ratios"] and kr["ratios"][ratio] > 0, ratio
     assert camera["brute"]["rays"] == 128
     for kind in ("camera", "shadow"):
@@ -68,7 +69,7 @@ def test_bench_writes_json_with_documented_keys(bench_result):
         assert hit["rays"] + miss["rays"] == whole["rays"] == N_RAYS
         assert hit["hit_rate"] == 1.0 and miss["hit_rate"] == 0.0
         assert hit["subset_of"] == miss["subset_of"] == kind
-        assert {"R(0)", "R(5)", "F", "embree", "embree (oracle)"} <= set(hit["rows"])
+        assert set(hit["rows"]) == set(miss["rows"]) == {"R(5)", "F", "embree", "embree (oracle)"}
         assert all(row["rays"] == hit["rays"] for row in hit["rows"].values())
     # the embree row times embreex's own call; the oracle wrapper is a row of its own
     for kind in ("camera", "shadow"):

@@ -99,44 +99,58 @@ def test_bench_trail_configurations_agree_with_F(bench_result):
     assert 0 < bench_result["kinds"]["camera"]["hit_rate"] < 1
 
 
-def test_room_is_closed_deterministic_and_every_ray_hits():
-    """The benchmark's room (trail.scene.room) scaled down (6 copies, coarse walls) and seen
-    from inside as the bench sees it: every camera and diffuse ray hits, and rays from anywhere
-    in the room's empty middle in any direction hit its walls (it is closed); the full room has
-    over a million triangles, all inside the walls, and is the same on every build."""
-    import trail
+def _hits_any(tri, o, d, eps=1e-9):
+    """Whether each ray (o, d [n, 3]) hits any of the triangles tri [T, 3, 3] at t > 0, in
+    float64 numpy (Moller-Trumbore with a small tolerance at the edges: a ray through the
+    shared edge of two wall triangles counts as a hit)."""
+    a, e1, e2 = tri[None, :, 0], tri[None, :, 1] - tri[None, :, 0], tri[None, :, 2] - tri[None, :, 0]
+    dd = d[:, None, :]
+    p = np.cross(dd, e2)
+    det = np.sum(e1 * p, axis=-1)
+    inv = 1.0 / np.where(np.abs(det) > 1e-12, det, np.inf)
+    sv = o[:, None, :] - a
+    u = np.sum(sv * p, axis=-1) * inv
+    q = np.cross(sv, e1)
+    w = np.sum(dd * q, axis=-1) * inv
+    t = np.sum(e2 * q, axis=-1) * inv
+    hit = (np.abs(det) > 1e-12) & (u >= -eps) & (w >= -eps) & (u + w <= 1 + eps) & (t > eps)
+    return hit.any(axis=1)
 
-    v, f = scene.room({"torus": 3, "fandisk": 3}, quad=2.0)
-    bvh = trail.build(v, f, width=6)
+
+def test_room_is_closed_deterministic_and_every_ray_hits():
+    """The benchmark's room (trail.scene.room) seen from inside as the bench sees it: every
+    camera and diffuse ray hits (Embree's answer: this is the scene's property, not trail's),
+    rays from anywhere in the room's empty middle in any direction hit its walls (it is
+    closed; without its ceiling they would not); over a million triangles, all inside the
+    walls, and the same on every build."""
+    from properties import oracle
+
+    v, f = scene.load("room")
+    assert len(f) >= 1_000_000 and f.max() < len(v)
+    assert np.all(v >= 0) and np.all(v <= np.asarray(scene.ROOM_SIZE))
+    embree = oracle.Embree(v, f)
     for kind in ("camera", "diffuse"):
-        rs = bench.make_rays(v, f, kind, N_RAYS, seed=1, scene="room")
-        hit = trail.closest_hit(bvh, rs.origins.astype(np.float32),
-                                rs.directions.astype(np.float32), stack_size=5)
-        assert np.all(np.asarray(hit.prim) >= 0), kind
-    # the camera looks from inside: its rays start at ROOM_EYE; outside the room's box they
-    # would start off the walls (the default camera frames the bounding sphere from outside)
+        rs = bench.make_rays(v, f, kind, 4 * N_RAYS, seed=1, scene="room")
+        assert np.all(embree.closest_hit(rs.origins, rs.directions).prim >= 0), kind
+    # the camera looks from inside: its rays start at ROOM_EYE
     cam = bench.make_rays(v, f, "camera", 4, scene="room")
     np.testing.assert_array_equal(cam.origins, np.broadcast_to(scene.ROOM_EYE, (4, 3)))
     walls_v, walls_f = scene._walls(2.0)
-    walls = trail.build(walls_v, walls_f, width=6)
     rng = np.random.default_rng(0)
     o = np.asarray(scene.ROOM_EYE) + rng.uniform(-1.9, 1.9, (N_RAYS, 3))
     d = rng.standard_normal((N_RAYS, 3))
-    hit = trail.closest_hit(walls, o.astype(np.float32), d.astype(np.float32), stack_size=5)
-    assert np.all(np.asarray(hit.prim) >= 0)
+    assert np.all(_hits_any(walls_v[walls_f], o, d))
     # without a wall there is a way out: the check above can fail
     open_f = walls_f[np.any(walls_v[walls_f][:, :, 1] < 8.0, axis=1)]  # no ceiling
-    hit = trail.closest_hit(trail.build(walls_v, open_f, width=6), o.astype(np.float32),
-                            d.astype(np.float32), stack_size=5)
-    assert np.any(np.asarray(hit.prim) < 0)
-    big_v, big_f = scene.load("room")
-    assert len(big_f) >= 1_000_000 and big_f.max() < len(big_v)
-    assert np.all(big_v >= 0) and np.all(big_v <= np.asarray(scene.ROOM_SIZE))
+    assert not np.all(_hits_any(walls_v[open_f], o, d))
+    # a smaller room (for quick experiments) keeps to its cells too
+    sv, sf = scene.room({"torus": 3, "fandisk": 3}, quad=2.0)
+    assert len(sf) < len(f) and np.all(sv >= 0) and np.all(sv <= np.asarray(scene.ROOM_SIZE))
     # a fresh build, past the per-process cache
     again_v, again_f = scene._room.__wrapped__(tuple(sorted(scene.ROOM_COPIES.items())),
                                                scene.ROOM_WALL_QUAD)
-    np.testing.assert_array_equal(big_v, again_v)
-    np.testing.assert_array_equal(big_f, again_f)
+    np.testing.assert_array_equal(v, again_v)
+    np.testing.assert_array_equal(f, again_f)
 
 
 def test_bench_table_and_plots(bench_result):

@@ -60,6 +60,13 @@ class Bar:
             self.bar.set_postfix_str(postfix, refresh=False)
         self.bar.update(n)
 
+    def add_total(self, n: float):
+        """More work than first known (bench's hit/miss rows, known once F has run)."""
+        if self.total is not None:
+            self.total += n
+            self.bar.total = self.total
+            self.bar.refresh()
+
     def status(self) -> str:
         return status(self.done, self.total, self.elapsed, self.unit)
 

@@ -632,7 +632,7 @@ class KernelTraversal:
         self.chunk = int(chunk)
         self.lanes = int(lanes)
         self.label = label
-        self.declared = np.array([[c in culls and q in queries for q in QUERIES] for c in CULLS])
+        self.declared = PUBLIC & np.array([[c in culls and q in queries for q in QUERIES] for c in CULLS])
 
     def __call__(self, batch: Batch, bucket: Bucket, ks: Sequence[int]) -> Results:
         from properties import harness
@@ -650,6 +650,12 @@ class KernelTraversal:
                                      self.declared))
         return Results(*(Runs(*(np.concatenate([getattr(getattr(o, r), f) for o in out])
                                 for f in Runs._fields)) for r in Results._fields))
+
+
+PUBLIC = np.array([[True, True, True], [True, False, False], [True, False, False]])
+"""[cull, query] (restart.CULLS x visit.QUERIES): the R(k) variants a public function runs
+(``closest_hit(cull=...)``, ``any_hit``, ``all_hits``); for F, rows none and distance (F+cull:
+``closest_hit_full_stack(cull=True)``) of the same."""
 
 
 def forest(batch: Batch, bucket: Bucket):
@@ -1406,8 +1412,10 @@ def run_from_args(args) -> int:
         return 2
     total = count(bounds)
     out.write(f"trail prove: bounds {bounds.name}: {bounds.describe()}\n"
-              f"{total:,} configurations, each with R(k) for k = 0...{bounds.max_depth + 1} x cull "
-              f"none/distance/parent x query closest/any/all, F and F+cull x query, brute force\n"
+              f"{total:,} configurations, each with R(k) for k = 0...{bounds.max_depth + 1} x (closest "
+              f"hit x cull none/distance/parent, any hit, all hits), F (closest, any, all), F+cull "
+              f"(closest) and brute force: every variant the public functions run, through the "
+              f"program they run (one per width, k and variant)\n"
               if impl is None else
               f"{total:,} configurations of implementation {args.impl}, each with R(k) for k = "
               f"0...{bounds.max_depth + 1} and F (k=None) x cull {'/'.join(traversal.culls)} x query "

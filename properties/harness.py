@@ -3,9 +3,10 @@
 Every generated tree is padded into a bucket (16-wide node rows, node and triangle counts rounded
 up to a power of two) and its rays into a bucket of ray counts; the tree's true width N and the
 stack size k are passed as traced int32 values, so one compiled R(k) serves every N in 2...16 and
-every k in 0...32. This is the same kernel code as the public functions (only the static-vs-
-traced status of N and k differs), with the same arithmetic; the public path is checked against
-it in tests/test_harness.py.
+every k in 0...32. This is the one body of the public functions' kernels (the per-slot tables,
+the tuple ring of capacity 32); only the static-vs-traced status of N, k, the culling variant
+and the query differs. tests/test_traversal.py::test_property_public_path_equals_harness_driver
+holds the public path to it bit for bit.
 """
 
 from __future__ import annotations

@@ -23,6 +23,11 @@ from properties.reported import bits_of
 from trail import intersect
 
 TINY, CI = X.BOUNDS["tiny"], X.BOUNDS["ci"]
+# The ci bounds at N = 2: what the tests prove in CI. Each (N, k, cull, query) is a program of
+# its own (as in a user's call), about 8 s of CPU to compile on the development VM, so CI
+# compiles N = 2's 42 once (JAX's persistent cache shares them between the xdist workers);
+# `trail prove` and TRAIL_LONG=1 run N = 3 too.
+CI_N2 = X.Bounds("ci", 2, 2, CI.max_depth, CI.max_leaves, CI.max_triangles, CI.values, CI.prim_orders)
 
 
 # ------------------------------------------------------------------------- bounds and counts
@@ -172,8 +177,8 @@ def test_symmetry_reduction_changes_no_behaviour():
     same visited leaves, steps, restarts, stack use and hit counts in every traversal, t
     relabelled, the hit in the same leaf."""
     bounds = CI
-    bucket = X.bucket_of(bounds)
-    shape = (1, (1, 1, None), None)  # a leaf and a node of two leaves: width 3, depth 2
+    bucket = X.bucket_of(bounds, 2)
+    shape = (1, (1, 1))  # a leaf and a node of two leaves: width 2, depth 2
     lay = X.layout(shape)
     raws, reps = [], []
     for e in itertools.product(range(3), repeat=len(lay.hit)):
@@ -211,13 +216,13 @@ def test_real_kernels_pass_and_the_checks_can_fail():
     """The first 20,000 configurations of the CI bounds hold every theorem; the same results
     with one planted difference each fail exactly the theorem that reads it, on that
     configuration only."""
-    table, found = X.prove(CI, limit=20_000)
+    table, found = X.prove(CI_N2, limit=20_000)
     assert found == [] and table.configurations >= 20_000
     assert all(table.judged[t] == table.configurations for t in X.THEOREMS if t != "no_restart")
     assert 0 < table.judged["no_restart"] <= table.configurations
     # the checks as functions of plain numpy results
-    bucket = X.bucket_of(CI)
-    shape = (1, (1, 1, None), None)
+    bucket = X.bucket_of(CI, 2)
+    shape = (1, (1, 1))
     geo = X.geometries(X.layout(shape).skeleton, CI.values, CI.prim_orders)
     batch = X.realise(shape, geo, CI.values, bucket)
     res = X.KernelTraversal()(batch, bucket, CI.ks)
@@ -240,10 +245,10 @@ def test_real_kernels_pass_and_the_checks_can_fail():
         a[i, -1, 0, 0] += 1
 
     def any_hit_lost(a):
-        a[i, 1, 2, 1] = -1
+        a[i, 1, 0, 1] = -1
 
     def looped(a):
-        a[i, 0, 2, 2] = True
+        a[i, 0, 2, 0] = True
 
     cases = [("restart", "t", t_up, "closest_hit"), ("restart", "prim", any_hit_lost, "fixed_interval"),
              ("restart", "exhausted", looped, "termination"), ("restart", "restarts", restarted, "no_restart")]
@@ -265,7 +270,7 @@ def test_the_forest_gives_the_harness_drivers_bits():
     root, every setting static); the harness runs one tree at a time, width, k, cull and query
     traced over a 16-wide padding. The same body, two drivers: on a sample of configurations of
     both widths every field agrees (t, u, v as bits; leaf ids in the tree's own rows)."""
-    for width in (2, 3):
+    for width in (2, 3) if os.environ.get("TRAIL_LONG") else (2,):  # N = 3: 42 more programs
         bk = X.bucket_of(TINY, width)
         shapes = [s for s in X.shapes(TINY) if len(s) == width][::7][:6]
         picked = []
@@ -274,16 +279,20 @@ def test_the_forest_gives_the_harness_drivers_bits():
             picked += [(s, g, j) for j in range(0, len(g.order), max(1, len(g.order) // 4))]
         batch = X.concat([X.realise(s, X.Geometry(*(x[j:j + 1] for x in g)), TINY.values, bk)
                           for s, g, j in picked])
-        res = X.KernelTraversal()(batch, bk, TINY.ks)
+        traversal = X.KernelTraversal()
+        res = traversal(batch, bk, TINY.ks)
+        dec = traversal.declared
         assert len(picked) >= 20
         for i, (s, g, j) in enumerate(picked):
             case = X.case_of(s, g.entries[j], g.hits[j], int(g.order[j]), 0, TINY.values)
             runs = [("full", X._at(res.full, i, c, q), dict(algorithm="full", cull=cull, query=query))
-                    for c, cull in enumerate(("none", "distance")) for q, query in enumerate(X.QUERIES)]
+                    for c, cull in enumerate(("none", "distance")) for q, query in enumerate(X.QUERIES)
+                    if dec[c, q]]
             runs += [("restart", X._at(res.restart, i, ki, c, q),
                       dict(algorithm="restart", k=int(k), cull=cull, query=query))
                      for ki, k in enumerate(TINY.ks) for c, cull in enumerate(X.CULLS)
-                     for q, query in enumerate(X.QUERIES)]
+                     for q, query in enumerate(X.QUERIES) if dec[c, q]]
+            assert len(runs) == 4 + 5 * len(TINY.ks)  # every variant a public function runs
             for which, got, kw in runs:
                 want = harness.trace(case.bvh, case.origins, case.directions, record=bk.record, **kw)
                 where = (s, j, kw)
@@ -308,7 +317,6 @@ IN_CI = tuple(m for m in PROVED_IN_CI if m not in ("sentinel_read_as_last_child"
 # counterexample needs (every configuration and every k still, fewer programs to compile: each
 # planted fault compiles its own); TRAIL_LONG=1 runs every fault at the whole ci bounds with
 # every variant, as `trail prove` does.
-CI_N2 = X.Bounds("ci", 2, 2, CI.max_depth, CI.max_leaves, CI.max_triangles, CI.values, CI.prim_orders)
 NEEDS = {"sentinel_read_as_last_child": dict(culls=("none",), queries=("closest",)),
          "wrong_level_on_pop": dict(culls=("none",), queries=("closest",)),
          "strict_cull": dict(culls=("none", "distance"), queries=("closest",))}

@@ -184,8 +184,12 @@ class Bounds:
 BOUNDS = {
     # the tests: 84,859 configurations; already enough for every planted fault of tests/mutants.py
     "tiny": Bounds("tiny", 2, 3, 2, 3, 1, 2, 2),
-    # trail prove's default: 501,374 configurations
-    "ci": Bounds("ci", 2, 3, 2, 3, 1, 3, 2),
+    # trail prove's default: 1,346,653 configurations, leaves of up to two triangles (a fault in
+    # the leaf fold shows only where a row past a leaf's count exists)
+    "ci": Bounds("ci", 2, 3, 2, 3, 2, 2, 2),
+    # one triangle per leaf, three distance values (every order of three children's entries):
+    # 501,374 configurations
+    "values3": Bounds("values3", 2, 3, 2, 3, 1, 3, 2),
     # the documented long run: 100,178,767 configurations
     "large": Bounds("large", 2, 4, 2, 3, 2, 3, 2),
 }
@@ -1363,7 +1367,7 @@ def add_arguments(p):
     from trail.cli import number
 
     p.add_argument("--bounds", choices=sorted(BOUNDS), default="ci",
-                   help="a named bound set (default ci: every planted fault within two minutes)")
+                   help="a named bound set (default ci: 1,346,653 configurations, N = 2...3, leaves of up to two triangles; see docs/prove.md)")
     for f in dataclasses.fields(Bounds):
         if f.name != "name":
             p.add_argument(f"--{f.name.replace('_', '-')}", type=number(int), default=None,

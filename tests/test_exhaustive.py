@@ -50,7 +50,8 @@ def test_bad_bounds_are_refused(kw, message):
 def test_preset_counts():
     """The counts the README states."""
     assert X.count(TINY) == 84_859
-    assert X.count(CI) == 501_374
+    assert X.count(CI) == 1_346_653
+    assert X.count(X.BOUNDS["values3"]) == 501_374
 
 
 def test_shapes_come_smallest_first_and_are_distinct():
@@ -193,18 +194,23 @@ def test_symmetry_reduction_changes_no_behaviour():
         geo = X.Geometry(np.array([x[0] for x in items], np.int8), np.array([x[1] for x in items], np.int8),
                          np.array([x[2] for x in items], np.int8), np.zeros(len(items), np.int8))
         return X.realise(shape, geo, 3, bucket)
-    ra, rb = (X.KernelTraversal()(batch_of(x), bucket, bounds.ks) for x in (raws, reps))
-    for runs_a, runs_b in ((ra.full, rb.full), (ra.restart, rb.restart)):
+    traversal = X.KernelTraversal()
+    ra, rb = (traversal(batch_of(x), bucket, bounds.ks) for x in (raws, reps))
+    ran = {"full": traversal.declared[:2], "restart": np.broadcast_to(traversal.declared,
+                                                                      (len(bounds.ks), 3, 3))}
+    for which in ran:  # the variants that ran (the others are blank)
+        runs_a, runs_b = getattr(ra, which), getattr(rb, which)
         for f in ("leaves", "n_leaves", "steps", "restarts", "max_stack", "n_hits", "exhausted"):
-            assert (getattr(runs_a, f) == getattr(runs_b, f)).all(), f
+            assert (getattr(runs_a, f)[:, ran[which]] == getattr(runs_b, f)[:, ran[which]]).all(), f
     for i, ((e, hv, _), (ce, chv, _)) in enumerate(zip(raws, reps)):
         rel = {int(c): int(v) for c, v in zip((*ce, *chv), (*e, *hv)) if v < 3}
-        for a, b in ((ra.full, rb.full), (ra.restart, rb.restart)):
-            tb = b.t[i].ravel()
-            assert (a.t[i].ravel() == np.array([rel[int(x)] if np.isfinite(x) else np.inf for x in tb])).all()
+        for which in ran:
+            a, b, m = getattr(ra, which), getattr(rb, which), ran[which]
+            tb = b.t[i][m]
+            assert (a.t[i][m] == np.array([rel[int(x)] if np.isfinite(x) else np.inf for x in tb])).all()
             leaf = lambda p, o: -1 if p < 0 else (p if o == 0 else lay.rows - 1 - p)
-            la = [leaf(p, raws[i][2]) for p in a.prim[i].ravel()]
-            lb = [leaf(p, reps[i][2]) for p in b.prim[i].ravel()]
+            la = [leaf(p, raws[i][2]) for p in a.prim[i][m]]
+            lb = [leaf(p, reps[i][2]) for p in b.prim[i][m]]
             owner = {r: first for _, first, c in lay.leaves for r in range(first, first + c)}
             owner[-1] = -1
             assert [owner[x] for x in la] == [owner[x] for x in lb]
@@ -213,11 +219,11 @@ def test_symmetry_reduction_changes_no_behaviour():
 # ------------------------------------------------------------------------- the real kernels
 
 def test_real_kernels_pass_and_the_checks_can_fail():
-    """The first 20,000 configurations of the CI bounds hold every theorem; the same results
+    """Every configuration of the CI bounds at N = 2 holds every theorem; the same results
     with one planted difference each fail exactly the theorem that reads it, on that
     configuration only."""
-    table, found = X.prove(CI_N2, limit=20_000)
-    assert found == [] and table.configurations >= 20_000
+    table, found = X.prove(CI_N2)
+    assert found == [] and table.configurations == X.count(CI_N2) > 48_000
     assert all(table.judged[t] == table.configurations for t in X.THEOREMS if t != "no_restart")
     assert 0 < table.judged["no_restart"] <= table.configurations
     # the checks as functions of plain numpy results

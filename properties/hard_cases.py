@@ -30,6 +30,11 @@ function                                               returns
                                                        edge midpoints
 ``axis_rays(v, n, seed=)``                             Rays [n]: axis-parallel directions and
                                                        directions with (signed) zero components
+``direction_rays(v, f, n, seed=, origins=)``          Rays [n]: from inside at vertices and edge
+                                                       midpoints, in the DIRECTION_CLASSES (zero,
+                                                       -0, subnormal and tiny components, axis
+                                                       rays), origins sharing the target's
+                                                       coordinates
 ``axis_aligned_faces(v, f)``                           int64 [A], int64 [A]: faces lying in an
                                                        axis plane, and that axis
 ``face_rays(v, f, n, seed=)``                          Rays [n]: aimed at axis-aligned triangles
@@ -78,8 +83,16 @@ import numpy as np
 
 KINDS = ("random", "vertex", "edge", "axis", "face-point", "face-vertex", "face-edge", "face-graze",
          "face-in-plane", "on-vertex", "on-face", "on-triangle", "invalid", "empty-interval",
-         "degenerate", "tjunction-vertex", "split-edge", "tjunction-near")
+         "degenerate", "tjunction-vertex", "split-edge", "tjunction-near",
+         "dir-zero", "dir-signed-zero", "dir-denormal", "dir-tiny", "dir-axis")
 KIND = {name: i for i, name in enumerate(KINDS)}
+
+DIRECTION_CLASSES = ("zero", "signed-zero", "denormal", "tiny", "axis")
+"""The direction classes of :func:`direction_rays` (kind ``"dir-" + class``): from inside, at a
+vertex or an edge midpoint whose coordinate the origin shares, so that the direction has an
+exactly zero component (+0.0), -0.0 there, a float32 subnormal there (2^-149 ... 2^-127, which
+XLA's CPU backend reads as zero), a tiny one (1e-30 ... 1e-3 of |d|); or an axis-aligned ray
+whose origin shares two coordinates with the target (the other components +-0)."""
 
 TRANSFORMS = {
     "identity": dict(offset=0.0, scale=1.0),
@@ -446,6 +459,120 @@ def axis_rays(vertices, n: int, *, seed: int, dtype=np.float32):
     d = np.where(one_zero[:, None], mags, d)
     d[rows, axis] = np.where(one_zero, zsign[rows, axis], sign * diag)
     return _rays(o, d, KIND["axis"], dtype=dtype)
+
+
+def direction_rays(vertices, faces, n: int, *, seed: int, origins, classes=None,
+                   margin: float = 1e-3, pool: int = 512, tries: int = 6, dtype=np.float32):
+    """``n`` rays from inside a closed mesh in the direction classes of :data:`DIRECTION_CLASSES`
+    (``classes``, default all of them; ray i gets class i % len(classes), kind ``"dir-" + class``),
+    each aimed at a vertex or at the midpoint of an edge (half each; an edge whose end points
+    share a coordinate where the mesh has one, so that it lies in the origin's axis plane).
+
+    An origin is a point of ``origins`` (interior points, float64 [m, 3]) with one coordinate
+    (two for "axis") replaced by the target's, on a random axis: it lies in the axis plane of the
+    target, so ``target - origin`` has an exactly zero component there, and the shear leaves the
+    sheared coordinates of every vertex in that plane exactly zero. That component is then +0.0
+    ("zero"), -0.0 ("signed-zero"), a float32 subnormal of random sign ("denormal", 2^-149 ...
+    2^-127, which XLA's CPU backend reads as zero), +-|d| 10^u with u uniform in [-30, -3]
+    ("tiny"); "axis" rays have two such components (+-0 at random) and the third +-(the
+    bounding-box diagonal). A moved origin is kept only where it is still inside: winding number
+    within 1e-6 of 1 and at least ``margin`` bounding-box diagonals from the surface (a moved
+    origin often lands in a face's plane, on the surface: such rays have no inside to start from,
+    see docs/watertightness.md). Up to ``pool`` aims of each kind (one or two shared coordinates)
+    are drawn, ``tries`` times each at most, and the rays share them (with replacement); an aim
+    that found no inside origin keeps its unmoved one (the component is set all the same: not
+    aimed exactly, still from inside). So every ray must hit and cross the surface an odd number
+    of times. tmin = 0, tmax = inf; ``target``: the vertex id, or the edge id in :func:`edges`.
+    """
+    v, f = _mesh(vertices, faces)
+    n = _count("n", n)
+    if n == 0:
+        return _empty()
+    dtype = _dtype(dtype)
+    names = DIRECTION_CLASSES if classes is None else tuple(classes)
+    bad = [c for c in names if c not in DIRECTION_CLASSES]
+    if bad or not names:
+        raise ValueError(f"classes={classes!r}: each must be one of {DIRECTION_CLASSES}")
+    rng = np.random.default_rng(seed)
+    origins = as_dtype(np.asarray(origins, np.float64).reshape(-1, 3), dtype)
+    _, _, diag = _bounds(v)
+    e, counts = edges(f)
+    two_sided = np.flatnonzero(counts == 2) if (counts == 2).any() else np.arange(len(e))
+    flat = two_sided[(v[e[two_sided, 0]] == v[e[two_sided, 1]]).any(axis=1)]
+    pool_e = flat if flat.size else two_sided
+    used = np.unique(f)
+
+    def aims(m, shared):
+        """m aims with ``shared`` (1 or 2) coordinates of the target taken by the origin:
+        (origins [m, 3], target points [m, 3], target ids [m], at_vertex [m], axes [m, 2])."""
+        at_vertex = np.arange(m) % 2 == 0
+        o = origins[rng.integers(len(origins), size=m)]
+        pt, tid, axes = np.zeros((m, 3)), np.zeros(m, np.int64), np.zeros((m, 2), np.int64)
+        todo = np.arange(m)
+        for attempt in range(tries):
+            k = todo.size
+            if not k:
+                break
+            tv = used[rng.integers(len(used), size=k)]
+            te = pool_e[rng.integers(len(pool_e), size=k)]
+            vert = at_vertex[todo]
+            p = np.where(vert[:, None], v[tv], 0.5 * (v[e[te, 0]] + v[e[te, 1]]))
+            same = v[e[te, 0]] == v[e[te, 1]]  # the edge's axis planes: share those first
+            a1 = np.where(vert, rng.integers(3, size=k), np.argmax(same + 0.5 * rng.random((k, 3)), axis=1))
+            a2 = (a1 + rng.integers(1, 3, size=k)) % 3
+            rows = np.arange(k)
+            cand = origins[rng.integers(len(origins), size=k)].copy()
+            cand[rows, a1] = p[rows, a1]
+            if shared == 2:
+                cand[rows, a2] = p[rows, a2]
+            cand = as_dtype(cand, dtype)
+            ok = np.abs(winding_numbers(v, f, cand) - 1) < 1e-6
+            if ok.any():
+                near = surface_distance(v, f, cand[ok], within=margin * diag) < margin * diag
+                ok[np.flatnonzero(ok)[near]] = False
+            last = attempt == tries - 1
+            take = ok | last  # the last try keeps the aim with the unmoved origin
+            rows_t = todo[take]
+            o[rows_t] = np.where(ok[take, None], cand[take], o[rows_t])
+            pt[rows_t], axes[rows_t] = p[take], np.stack([a1, a2], 1)[take]
+            tid[rows_t] = np.where(vert[take], tv[take], te[take])
+            todo = todo[~take]
+        return o, pt, tid, at_vertex, axes
+
+    cls = np.arange(n) % len(names)
+    is_axis = np.array([names[c] == "axis" for c in cls])
+    o, p = np.zeros((n, 3)), np.zeros((n, 3))
+    target, ax = np.zeros(n, np.int64), np.zeros((n, 2), np.int64)
+    for shared, rows in ((1, np.flatnonzero(~is_axis)), (2, np.flatnonzero(is_axis))):
+        if not rows.size:
+            continue
+        ao, ap, at, _, aa = aims(min(rows.size, pool), shared)
+        j = np.arange(rows.size) % len(ao) if rows.size <= len(ao) else rng.integers(len(ao), size=rows.size)
+        o[rows], p[rows], target[rows], ax[rows] = ao[j], ap[j], at[j], aa[j]
+    d = as_dtype(p - o, dtype)
+    rows = np.arange(n)
+    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    mag = np.linalg.norm(d, axis=1)
+    mag = np.where(mag > 0, mag, diag if diag > 0 else 1.0)
+    comp = np.zeros(n)
+    for i, name in enumerate(names):
+        sel = cls == i
+        k = int(sel.sum())
+        if name == "signed-zero":
+            comp[sel] = -0.0
+        elif name == "denormal":
+            comp[sel] = sign[sel] * 2.0 ** rng.uniform(-149, -127, size=k)
+        elif name == "tiny":
+            comp[sel] = sign[sel] * mag[sel] * 10.0 ** rng.uniform(-30, -3, size=k)
+    d[rows, ax[:, 0]] = as_dtype(comp, dtype)  # keeps -0.0 and float32 subnormals
+    r = np.flatnonzero(is_axis)
+    if r.size:  # two zero components of random sign, the third +-diagonal
+        third = 3 - ax[r, 0] - ax[r, 1]
+        zs = np.where(rng.random((r.size, 2)) < 0.5, -0.0, 0.0)
+        d[r, ax[r, 0]], d[r, ax[r, 1]] = zs[:, 0], zs[:, 1]
+        d[r, third] = np.where(d[r, third] < 0, -1.0, 1.0) * as_dtype(diag if diag > 0 else 1.0, dtype)
+    kinds = np.array([KIND["dir-" + names[c]] for c in cls], np.int8)
+    return Rays(o, d, np.zeros(n), np.full(n, np.inf), kinds, target)
 
 
 # ------------------------------------------------------------------------------ box faces

@@ -13,6 +13,8 @@ torus at the identity placement, unit exponents, no poisoned component).
 - :func:`hard_rays`: :class:`properties.hard_cases.Rays` for a :class:`HardMesh`, from the families in
   :data:`FAMILIES`.
 - :func:`hard_cases`: both together, as a :class:`HardCase`.
+- :func:`direction_classes`: the direction classes of
+  :func:`properties.hard_cases.direction_rays` (zero, -0, subnormal, tiny components; axis rays).
 - :func:`invalid_rays`: float32 rays with NaN / inf / zero / empty-interval defects, built from
   explicit choices (so a failure shrinks to the one defect that matters).
 - :func:`edge_quadruples`: float32 (ax, ay, bx, by) whose products ax*by and ay*bx round to the
@@ -43,10 +45,10 @@ from . import hard_cases as hc
 
 __all__ = ["CAD_FAMILIES", "CadMeshCase", "FAMILIES", "HardCase", "HardMesh", "cad_meshes",
            "cad_rays", "closed_mesh_case", "closed_mesh_cases", "degenerate_triangles", "edge_quadruples",
-           "hard_cases", "hard_meshes", "hard_rays", "invalid_rays", "placements", "vertex_fans"]
+           "direction_classes", "hard_cases", "hard_meshes", "hard_rays", "invalid_rays", "placements", "vertex_fans"]
 
 CLOSED_MESHES = ("torus", "box", "fandisk", "featuretype")
-FAMILIES = ("inside", "axis", "face", "on-surface", "invalid")
+FAMILIES = ("inside", "axis", "face", "on-surface", "invalid", "directions")
 DEGENERATE_KINDS = ("repeated", "axis-line", "collinear")
 MAX_RAYS = 64
 POOL = 64  # interior origins cached per mesh and placement
@@ -116,7 +118,7 @@ def hard_meshes(*, meshes=None, placements_=None):
 
 # --------------------------------------------------------------------------------- rays
 
-def _family_rays(mesh: HardMesh, family: str, n: int, seed: int) -> hc.Rays:
+def _family_rays(mesh: HardMesh, family: str, n: int, seed: int, classes=None) -> hc.Rays:
     v, f = mesh.vertices, mesh.faces
     if family == "inside":
         return hc.inside_rays(v, f, n, seed=seed, origins=mesh.origins)
@@ -127,7 +129,18 @@ def _family_rays(mesh: HardMesh, family: str, n: int, seed: int) -> hc.Rays:
         return r if len(r) else hc.axis_rays(v, n, seed=seed)
     if family == "on-surface":
         return hc.surface_origin_rays(v, f, n, seed=seed)
+    if family == "directions":
+        return hc.direction_rays(v, f, n, seed=seed, origins=mesh.origins, classes=classes)
     return hc.invalid_rays(v, n, seed=seed)
+
+
+def direction_classes(*, classes=None):
+    """A non-empty tuple of direction classes (:data:`properties.hard_cases.DIRECTION_CLASSES`:
+    "zero", "signed-zero", "denormal", "tiny", "axis"; default all of them to draw from), in that
+    order, for :func:`properties.hard_cases.direction_rays`. Shrinks to ("zero",)."""
+    names = _choices("classes", classes, hc.DIRECTION_CLASSES, hc.DIRECTION_CLASSES)
+    return st.sets(st.sampled_from(names), min_size=1).map(
+        lambda chosen: tuple(c for c in names if c in chosen))
 
 
 @st.composite
@@ -136,8 +149,10 @@ def hard_rays(draw, mesh: HardMesh, *, families=None, min_rays: Optional[int] = 
     """:class:`properties.hard_cases.Rays` for ``mesh``: between ``min_rays`` (default 1) and
     ``max_rays`` (default 64) rays, each batch of one family drawn from ``families`` (default
     :data:`FAMILIES`: "inside" thirds random / at vertices / at edge midpoints, "axis", "face",
-    "on-surface", "invalid") with a generator seed in [0, ``max_seed``] (default 2^31 - 1).
-    Several families may be concatenated; shrinks to one ray of the first family with seed 0."""
+    "on-surface", "invalid", "directions" = :func:`properties.hard_cases.direction_rays` in the
+    classes :func:`direction_classes` draws) with a generator seed in [0, ``max_seed``] (default
+    2^31 - 1). Several families may be concatenated; shrinks to one ray of the first family with
+    seed 0."""
     fams = _choices("families", families, FAMILIES, FAMILIES)
     lo = 1 if min_rays is None else min_rays
     hi = MAX_RAYS if max_rays is None else max_rays
@@ -147,7 +162,8 @@ def hard_rays(draw, mesh: HardMesh, *, families=None, min_rays: Optional[int] = 
     n = draw(st.integers(lo, hi))
     parts = draw(st.lists(st.sampled_from(fams), min_size=1, max_size=min(3, n)))
     sizes = [n // len(parts) + (1 if i < n % len(parts) else 0) for i in range(len(parts))]
-    batches = [_family_rays(mesh, fam, size, draw(st.integers(0, top)))
+    batches = [_family_rays(mesh, fam, size, draw(st.integers(0, top)),
+                            draw(direction_classes()) if fam == "directions" else None)
                for fam, size in zip(parts, sizes)]
     return hc.concat(*batches)
 
@@ -394,7 +410,7 @@ def hard_traversal_cases(draw, *, meshes=None, placements_=None, families=None,
 
 # --------------------------------------------------------------------------------- CAD-like meshes
 
-CAD_FAMILIES = ("tjunction", "inside")
+CAD_FAMILIES = ("tjunction", "inside", "directions")
 CAD_POOL = 32  # interior origins cached per CAD mesh and placement
 
 
@@ -458,8 +474,11 @@ def cad_rays(draw, mesh: CadMeshCase, *, families=None, min_rays: Optional[int] 
     and ``max_rays`` (default 32) rays, each batch of one family of ``families`` (default
     :data:`CAD_FAMILIES`: "tjunction" = :func:`properties.hard_cases.tjunction_rays`, exactly at
     T-junction vertices, at points of split edges and just past the vertices; "inside" =
-    :func:`properties.hard_cases.inside_rays`, random, at vertices and at edge midpoints). A mesh
-    without T-junctions gets "inside" rays. Shrinks to one ray of the first family, seed 0."""
+    :func:`properties.hard_cases.inside_rays`, random, at vertices and at edge midpoints;
+    "directions" = :func:`properties.hard_cases.direction_rays` in the classes
+    :func:`direction_classes` draws: zero, -0, subnormal and tiny components, axis rays, origins
+    sharing the target's coordinates). A mesh without T-junctions gets "inside" rays for
+    "tjunction". Shrinks to one ray of the first family, seed 0."""
     fams = _choices("families", families, CAD_FAMILIES, CAD_FAMILIES)
     lo = 1 if min_rays is None else min_rays
     hi = 32 if max_rays is None else max_rays
@@ -473,6 +492,9 @@ def cad_rays(draw, mesh: CadMeshCase, *, families=None, min_rays: Optional[int] 
         seed = draw(st.integers(0, 2**31 - 1))
         if fam == "tjunction" and tj.size:
             batches.append(hc.tjunction_rays(v, tj, size, seed=seed, origins=mesh.origins))
+        elif fam == "directions":
+            batches.append(hc.direction_rays(v, f, size, seed=seed, origins=mesh.origins,
+                                             classes=draw(direction_classes())))
         else:
             batches.append(hc.inside_rays(v, f, size, seed=seed, origins=mesh.origins))
     return hc.concat(*batches)

@@ -491,7 +491,8 @@ def agrees_with_embree(case, impl=None):
 MESH_THEOREMS = {"agrees_with_embree": agrees_with_embree}
 
 
-INSIDE_KINDS = ("random", "vertex", "edge")  # the rays of properties.hard_cases.inside_rays
+INSIDE_KINDS = ("random", "vertex", "edge",  # the rays of properties.hard_cases.inside_rays
+                "dir-zero", "dir-signed-zero", "dir-denormal", "dir-tiny", "dir-axis")  # direction_rays
 
 
 def hard_cases_bit_identical(case, *, intersector: str = "watertight", impl=None):
@@ -543,7 +544,8 @@ def hard_cases_bit_identical(case, *, intersector: str = "watertight", impl=None
 
 PARITY_KINDS = INSIDE_KINDS + ("face-point", "face-vertex", "face-edge")
 """The hard-case rays :func:`hard_cases_all_hits_parity` judges: from inside (random, at
-vertices, at edge midpoints) and at points, vertices and edges of axis-aligned faces (from
+vertices, at edge midpoints; in the direction classes of :func:`properties.hard_cases.direction_rays`:
+zero, -0, subnormal and tiny components, axis rays, origins sharing the target's coordinates) and at points, vertices and edges of axis-aligned faces (from
 inside or outside). Not judged: axis-parallel rays (their origins lie in face planes), in-plane
 and grazing rays (a ray in a triangle's plane has no well-conditioned hit distance: whether that
 triangle's hit counts before or after the origin is not decided by the inside test), rays from

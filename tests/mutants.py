@@ -256,8 +256,19 @@ def tie_counts_as_outside():
     return _tie_fault(lambda E, ax, ay, bx, by, edge, facing: jnp.zeros_like(ax, jnp.int8))
 
 
+def tie_reads_level_edge_as_rising():
+    """The tie read from the sign of b_y - a_y alone, a zero difference read as positive (the
+    edge "rising"): the rule's level-edge branch (a_y == b_y, decided by b_x - a_x) is lost. A zero
+    direction component makes it common: with d_y = 0 the shear leaves y exact, and every edge
+    in the origin's axis plane has both end points at sheared y = 0, hence a zero edge function;
+    such an edge gets -1 in both directions, so the two triangles sharing it both drop a ray
+    through it or both take it (issue 28)."""
+    return _tie_fault(lambda E, ax, ay, bx, by, edge, facing: jnp.where(ay <= by, -1, 1).astype(jnp.int8))
+
+
 TIE_MUTANTS = {
     "tie_flips_with_facing": tie_flips_with_facing,
+    "tie_reads_level_edge_as_rising": tie_reads_level_edge_as_rising,
     "tie_flips_with_vertex_order": tie_flips_with_vertex_order,
     "tie_ignores_edge_direction": tie_ignores_edge_direction,
     "tie_counts_as_inside": tie_counts_as_inside,
@@ -267,3 +278,35 @@ TIE_MUTANTS = {
 (fans through their vertex, closed meshes through every vertex and edge), not by the traversal
 theorems of :data:`MUTANTS` (a fault in the triangle test is in every traversal and the brute
 force alike)."""
+
+
+# ---------------------------------------------------------------- a fault at zero direction components (issue 28)
+
+def slab_reads_negative_zero_as_positive():
+    """The slab test picks each axis's near and far planes by ``d < 0`` instead of the sign bit:
+    a -0.0 direction component is read as positive while its reciprocal is -inf, so the near
+    plane's distance (lo - o) * -inf is +inf for an origin inside the slab and every box is
+    missed. Only rays with a -0.0 component see it: the generic cases' zeroed directions are
+    +0.0, and the hard cases' axis rays (+-0) are judged for bit identity between traversals,
+    which share the slab test; the direction classes' "signed-zero" and "axis" rays from inside
+    must hit (properties.theorems.hard_cases_bit_identical)."""
+    def make(orig):
+        def slab(ray, lo, hi, bound):
+            neg = [d < 0 for d in ray.dir]
+            near = tuple(jnp.where(neg[a], hi[a], lo[a]) for a in range(3))
+            far = [(jnp.where(neg[a], lo[a], hi[a]) - ray.org[a]) * ray.inv[a] for a in range(3)]
+            far = [jnp.where(jnp.isnan(t), jnp.inf, t) for t in far]
+            t_near = intersect._entry(ray, near)
+            t_far = jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
+            t_far = t_far + intersect.rounded(jnp.abs(t_far) * (2 * intersect.gamma(3, t_far.dtype)), ray.zero)
+            t_entry = jnp.maximum(t_near, ray.tmin)
+            hit = (t_entry <= t_far) & (t_entry <= bound) & (t_far >= ray.tmin)
+            return t_entry, hit
+        return slab
+    return patched(intersect, "slab", make)
+
+
+DIRECTION_MUTANTS = {"slab_reads_negative_zero_as_positive": slab_reads_negative_zero_as_positive}
+"""Planted faults at zero direction components (issue 28): caught by the hard cases' direction
+classes (tests/test_cracks.py), not by the generic theorems of :data:`MUTANTS` (R(k) and F share
+the slab test and miss alike)."""

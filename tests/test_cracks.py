@@ -239,3 +239,121 @@ def test_sheared_distance_is_a_convex_combination_of_the_depths():
     big = np.abs(depth).max(axis=1).astype(np.float64)
     assert np.all(np.isfinite(t))
     assert np.all(t >= depth.min(axis=1) - 10 * eps * big) and np.all(t <= depth.max(axis=1) + 10 * eps * big)
+
+
+# ----------------------------------------------------------------------------- every direction (issue 28)
+
+from hypothesis import Phase  # noqa: E402
+
+from properties import harness  # noqa: E402
+
+
+def _component_classes(r: hc.Rays):
+    """Per ray: how many components are exactly +0, -0, float32-subnormal, tiny (below 1e-3 of
+    |d|, not zero)."""
+    d = r.directions
+    zero = d == 0
+    mag = np.linalg.norm(d, axis=1, keepdims=True)
+    return dict(pos0=(zero & ~np.signbit(d)).sum(1), neg0=(zero & np.signbit(d)).sum(1),
+                sub=((d != 0) & (np.abs(d) < np.finfo(np.float32).tiny)).sum(1),
+                tiny=((d != 0) & (np.abs(d) < 1e-3 * mag)).sum(1))
+
+
+@pytest.mark.parametrize("placement", ["identity", "offset-1e4", "offset-1e6", "scale-1e-6", "scale-1e6"])
+def test_direction_rays_are_from_inside_in_their_class_and_share_the_targets_coordinate(placement):
+    m = hc.cad_mesh(3, cells=(2, 2, 1), tjunctions=2, overlaps=1, duplicates=1, zero_area=1)
+    v = hc.place(m.vertices, placement, lattice=True)
+    pool = hc.interior_points(v, m.faces, 32, seed=1)
+    r = hc.direction_rays(v, m.faces, 500, seed=2, origins=pool)
+    assert np.array_equal(hc.as_dtype(r.origins), r.origins) and np.array_equal(hc.as_dtype(r.directions), r.directions)
+    diag = np.linalg.norm(np.ptp(v, axis=0))
+    assert np.allclose(hc.winding_numbers(v, m.faces, r.origins), 1, atol=1e-6)
+    assert (hc.surface_distance(v, m.faces, r.origins) >= 1e-3 * diag).all()
+    c = _component_classes(r)
+    kind = {name: r.kind == hc.KIND["dir-" + name] for name in hc.DIRECTION_CLASSES}
+    assert all(k.sum() == 100 for k in kind.values())
+    assert (c["pos0"][kind["zero"]] >= 1).all() and (c["neg0"][kind["signed-zero"]] >= 1).all()
+    assert (c["sub"][kind["denormal"]] >= 1).all() and (c["tiny"][kind["tiny"]] >= 1).all()
+    assert (c["pos0"] + c["neg0"])[kind["axis"]].min() == 2 and c["neg0"][kind["axis"]].sum() > 0
+    e, _ = hc.edges(m.faces)
+    p = np.where((np.arange(500) % 2 == 0)[:, None], v[np.minimum(r.target, len(v) - 1)],
+                 0.5 * (v[e[r.target, 0]] + v[e[r.target, 1]]))
+    shared = (r.origins == p).sum(axis=1)
+    assert (shared >= 1).mean() > 0.5, placement  # most origins moved into the target's axis plane
+
+
+@pytest.mark.parametrize("mesh_name", ["box", "torus"])
+def test_theorems_hold_for_every_direction_class_at_every_placement(mesh_name):
+    """The direction classes (+0, -0, subnormal and tiny components, axis rays; origins sharing the
+    target's coordinate) from inside a CAD mesh at every placement of PLACEMENTS (own, far,
+    scaled: rays_from_inside_hit over R(k) for every culling variant, F, F+cull and the brute
+    force, and the all-hits parity), and from inside a shared mesh at every placement of
+    TRANSFORMS (hard_cases_bit_identical: R(k) = F = F+cull bit for bit, every ray hits; and the
+    parity)."""
+    if mesh_name == "box":
+        for placement in hc.PLACEMENTS:
+            cad = hs._cad_mesh_case((3, (2, 2, 1), 2, 1, 1, 1, False), placement)
+            r = hc.direction_rays(cad.vertices, cad.mesh.faces, 60, seed=5, origins=cad.origins)
+            case = hs.closed_mesh_case(cad, r, width=4, k=2)
+            assert T.rays_from_inside_hit(case)["judged"] == 60, placement
+            assert T.all_hits_parity(case)["judged"] == 60, placement
+    for placement in hc.TRANSFORMS:
+        mesh = hs._hard_mesh(mesh_name, placement)
+        rays = hc.direction_rays(mesh.vertices, mesh.faces, 100, seed=1, origins=mesh.origins)
+        bvh, padded = hs._hard_bvh(mesh, 4)
+        case = hs.HardTraversalCase(f"{mesh_name}/{placement}", 4, 1, "none", rays, mesh, bvh, padded)
+        assert T.hard_cases_bit_identical(case)["inside"] == 100, placement
+        assert T.hard_cases_all_hits_parity(case)["judged"] == 100, placement
+
+
+from mutants import DIRECTION_MUTANTS, TIE_MUTANTS  # noqa: E402
+
+
+def _caught(strategy, check, mutant, planted, budget):
+    """The examples until ``check`` fails under the planted fault, or None (derandomized)."""
+    seen = [0]
+
+    @settings(max_examples=budget, derandomize=True, database=None, phases=[Phase.generate],
+              deadline=None, report_multiple_bugs=False)
+    @given(strategy)
+    def run(case):
+        seen[0] += 1
+        check(case)
+
+    with harness.compiled_as(mutant), planted():
+        try:
+            run()
+        except AssertionError:
+            return seen[0]
+    return None
+
+
+def test_a_slab_that_reads_negative_zero_as_positive_is_caught_by_the_direction_classes():
+    """tests/mutants.py's slab_reads_negative_zero_as_positive: the hard cases' CI property
+    (test_properties.test_theorem_hard_cases_bit_identical's check) catches it on the direction
+    classes within a few examples (every ray with a -0.0 component misses)."""
+    mutant = "slab_reads_negative_zero_as_positive"
+
+    def check(case):
+        T.hard_cases_bit_identical(case)
+        T.hard_cases_all_hits_parity(case)
+
+    n = _caught(hs.hard_traversal_cases(families=("directions",), max_rays=16), check, mutant,
+                DIRECTION_MUTANTS[mutant], 40)
+    assert n is not None, f"{mutant} survived 40 examples of the direction classes"
+
+
+def test_a_tie_that_reads_a_level_edge_as_rising_is_caught_by_the_closed_mesh_property():
+    """tests/mutants.py's tie_reads_level_edge_as_rising (b_y - a_y = 0 read as positive): the
+    closed-mesh CI property (test_theorem_rays_from_inside_hit's check: rays_from_inside_hit and
+    all_hits_parity) on the direction classes catches it (a ray through an edge in the origin's
+    axis plane counted twice or not at all)."""
+    mutant = "tie_reads_level_edge_as_rising"
+
+    def check(case):
+        T.rays_from_inside_hit(case)
+        T.all_hits_parity(case)
+
+    n = _caught(hs.closed_mesh_cases(max_rays=16, families=("directions",)), check, mutant,
+                TIE_MUTANTS[mutant], 40)
+    assert n is not None, f"{mutant} survived 40 examples of the direction classes"

@@ -124,7 +124,11 @@ RIMS = {
 # directions: every dominant axis and sign, along the axis (an exact shear) and tilted by
 # powers of two (still exact), so the sheared coordinates of the centre are exactly 0
 DIRECTIONS = [(0, 0, 1), (0, 0, -1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0),
-              (0.25, 0.5, 1), (-0.5, 0.25, -1), (1, -0.25, 0.125), (0.5, -1, 0.25)]
+              (0.25, 0.5, 1), (-0.5, 0.25, -1), (1, -0.25, 0.125), (0.5, -1, 0.25),
+              # a zero component on each axis, +0 and -0 (issue 28): the shear leaves that sheared
+              # coordinate exact, so every spoke in the ray's axis plane lies on a sheared axis
+              (-0.0, 0.5, 1), (0.0, -0.25, -1), (0.5, -0.0, -1), (-1, 0.0, 0.25), (1, 0.25, -0.0),
+              (0.5, -1, 0.0), (-0.0, -0.0, 1), (0.0, -1, -0.0), (-1, -0.0, 0.0)]
 
 
 def fans_through_their_centre():
@@ -170,10 +174,51 @@ def check_fans(path, variant=""):
 
 @pytest.mark.parametrize("path", PATHS)
 def test_every_fan_claims_a_ray_through_its_vertex_exactly_once(path):
-    """70 fans (7 rims x 10 directions) around a vertex exactly on the ray, the rim at three
-    heights: the ray through the centre and those through every spoke's midpoint are claimed by
+    """133 fans (7 rims x 19 directions: every dominant axis and sign, zero components on each
+    axis, +0 and -0) around a vertex exactly on the ray, the rim at three heights: the ray through the centre and those through every spoke's midpoint are claimed by
     exactly one triangle, whatever the vertex rotation and facing of each triangle."""
     assert check_fans(path) == sum(len(r) + 1 for r in RIMS.values()) * len(DIRECTIONS)
+
+
+# tiny and subnormal components (issue 28): the origin, 16 d before the target, rounds to float32,
+# so the ray passes within ~1e-29 of the centre; the sheared coordinates of the centre are that
+# small, and their products with the rim's reach the bottom of float32's normal range
+TINY = (1e-30, -1e-30, 1e-20, -1e-12, 2.0 ** -140, -(2.0 ** -130))
+
+
+def tiny_component_directions():
+    """Directions of DIRECTIONS's tilted kind with one non-dominant component replaced by each of
+    TINY, on every axis (float32 values)."""
+    out = []
+    for base, t in itertools.product(((0.25, 0.5, 1), (-0.5, 0.25, -1), (1, -0.25, 0.125), (0.5, -1, 0.25)), TINY):
+        k = int(np.argmax(np.abs(base)))
+        for a in range(3):
+            if a != k:
+                d = list(base)
+                d[a] = t
+                out.append(tuple(float(np.float32(c)) for c in d))
+    return out
+
+
+def test_fans_claim_rays_with_tiny_and_subnormal_direction_components_exactly_once():
+    """The fans of RIMS along directions with a tiny (1e-30 ... 1e-12) or float32-subnormal
+    component (48 directions), origins rounded to float32: the ray through (nearly) the centre
+    and those through the spoke midpoints are claimed by exactly one triangle, in the float32
+    path (the exact fallback's range: docs/watertightness.md)."""
+    n = 0
+    for name, rim in RIMS.items():
+        for d in tiny_component_directions():
+            d = np.asarray(d, np.float64)
+            e1, e2, k = hc.axis_frame(d)
+            c, h = np.full(3, 8.0), np.zeros(3)
+            h[k] = 1.0
+            rim3 = np.array([c + a * e1 + b * e2 + ((i % 3) - 1) * h for i, (a, b) in enumerate(rim)])
+            targets = np.concatenate([c[None], (c + rim3) / 2])
+            o = hc.as_dtype(targets - 16 * d)
+            got = claims(hc.fan(c, rim3), o, np.broadcast_to(16 * d, o.shape), "float32")
+            assert (got == 1).all(), f"fan {name} along {d.tolist()}: claimed {got.tolist()}"
+            n += len(o)
+    assert n == sum(len(r) + 1 for r in RIMS.values()) * 48
 
 
 @settings(max_examples=30, deadline=None)
@@ -253,6 +298,53 @@ def check_meshes(path, variant=""):
     return silhouettes
 
 
+def shared_rays(name):
+    """Like :func:`mesh_rays`, but every origin shares one coordinate with the vertex or edge
+    midpoint it is aimed at (issue 28): a lattice point inside with that coordinate replaced,
+    kept where it is still inside and at least 0.1 from the surface; so the direction has a zero
+    component, +0 and, for a second copy of each ray, -0. (triangles, origins, directions,
+    winding numbers)"""
+    v, f = MESHES[name]()
+    lo, hi = v.min(0), v.max(0)
+    e, _ = hc.edges(f)
+    targets = np.concatenate([v, (v[e[:, 0]] + v[e[:, 1]]) / 2])
+    grid = lo + np.array(list(itertools.product(LATTICE, repeat=3))) * (hi - lo)
+    o = np.repeat(grid, len(targets) * 3, axis=0)
+    t = np.tile(np.repeat(targets, 3, axis=0), (len(grid), 1))
+    k = np.tile(np.arange(3), len(grid) * len(targets))
+    rows = np.arange(len(o))
+    o[rows, k] = t[rows, k]
+    keep = (np.abs(hc.winding_numbers(v, f, o) - 1) < 1e-9) & (hc.surface_distance(v, f, o) > 0.1)
+    o, t, k = o[keep], t[keep], k[keep]
+    d = t - o
+    neg = d.copy()
+    neg[np.arange(len(d)), k] = -0.0
+    return v[f], np.concatenate([o, o]), np.concatenate([d, neg]), np.ones(2 * len(o))
+
+
+def check_shared(path, variant=""):
+    n = 0
+    for name in MESHES:
+        tri, o, d, w = shared_rays(name)
+        c = claims(tri, o, d, path, variant)
+        bad = np.flatnonzero(c % 2 != 1)
+        assert not bad.size, (f"{name}: ray {bad[0]} from {o[bad[0]]} along {d[bad[0]].tolist()} "
+                              f"(a zero component) counts {c[bad[0]]} hits from inside "
+                              f"({bad.size} of {len(c)} rays of the wrong parity)")
+        if name != "notched":
+            assert (c == 1).all(), name
+        n += len(c)
+    return n
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_rays_from_origins_sharing_the_targets_coordinate_count_crossings_right(path):
+    """Every vertex and edge midpoint of the three closed meshes, from inside points that share
+    one of its coordinates (the direction has an exactly zero component there, +0 and -0; the
+    issue-28 class): an odd number of hits, exactly 1 in the convex meshes."""
+    assert check_shared(path) > 200
+
+
 @pytest.mark.parametrize("path", PATHS)
 def test_rays_through_every_vertex_and_edge_of_closed_meshes_count_crossings_right(path):
     """Every vertex and edge midpoint of an octahedron, a cube and a notched box, from inside
@@ -316,7 +408,7 @@ def test_tie_mutant_is_caught(mutant):
     the real rule passes, see the tests above), in the float32 path."""
     caught = []
     with TIE_MUTANTS[mutant]():
-        for check in (check_fans, check_meshes):
+        for check in (check_fans, check_meshes, check_shared):
             try:
                 check("float32", variant=mutant)
             except AssertionError as e:

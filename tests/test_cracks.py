@@ -276,9 +276,9 @@ def test_direction_rays_are_from_inside_in_their_class_and_share_the_targets_coo
     assert (c["sub"][kind["denormal"]] >= 1).all() and (c["tiny"][kind["tiny"]] >= 1).all()
     assert (c["pos0"] + c["neg0"])[kind["axis"]].min() == 2 and c["neg0"][kind["axis"]].sum() > 0
     e, _ = hc.edges(m.faces)
-    p = np.where((np.arange(500) % 2 == 0)[:, None], v[np.minimum(r.target, len(v) - 1)],
-                 0.5 * (v[e[r.target, 0]] + v[e[r.target, 1]]))
-    shared = (r.origins == p).sum(axis=1)
+    at_vertex = v[np.minimum(r.target, len(v) - 1)]  # target: a vertex id or an edge id
+    at_edge = hc.as_dtype(0.5 * (v[e[np.minimum(r.target, len(e) - 1), 0]] + v[e[np.minimum(r.target, len(e) - 1), 1]]))
+    shared = np.maximum((r.origins == at_vertex).sum(axis=1), (r.origins == at_edge).sum(axis=1))
     assert (shared >= 1).mean() > 0.5, placement  # most origins moved into the target's axis plane
 
 

@@ -174,6 +174,12 @@ EDGE_CASES = {
                                                 rng.standard_normal((4, n))).astype(np.float32)),
     "tiny-scene-1e-6": lambda n, rng: _adversarial_quadruples(n, int(rng.integers(1 << 30)), 10, 1e-6),
     "huge-scene-1e9": lambda n, rng: _adversarial_quadruples(n, int(rng.integers(1 << 30)), 10, 1e9),
+    # products of 1e-40 (float32 subnormals, flushed on XLA CPU): below the Dekker fallback's own
+    # range, decided by the power-of-two rescaling of each pair (issue 28: sheared coordinates
+    # made tiny by a tiny direction component)
+    "tiny-coordinates-1e-20": lambda n, rng: _adversarial_quadruples(n, int(rng.integers(1 << 30)), 10, 1e-20),
+    "one-pair-tiny": lambda n, rng: tuple(x * np.float32(s_) for x, s_ in zip(
+        _adversarial_quadruples(n, int(rng.integers(1 << 30)), 4), (1.0, 1e-33, 1.0, 1e-33))),
 }
 
 

@@ -279,32 +279,88 @@ def edges_exact(x, y, zero):
 
     Range. Exact when the two products of an edge differ in float, or are equal and at least the
     format's ``tiny`` in magnitude (2^-75 ~ 2.6e-23 in float32: sheared coordinates, i.e. distances
-    from the ray, above ~5e-12 when of similar size; a scene scaled by 1e-6 is well inside), and
-    no coordinate exceeds 2^115. Outside, the result is +-0 (also where a difference or the
-    determinant itself is below float32's normal range, 2^-126: XLA's CPU backend flushes
-    subnormals to zero; and for two products that are both exactly 0, where 0 is exact). Zero
-    is the conservative answer of the watertight test (the ray counts as on the edge), never a
-    wrong sign: the sign of the result is the exact sign or zero, always. (A power-of-two
-    prescaling per triangle would stretch the range to tiny scenes; measured on XLA CPU it doubled
-    the fallback's cost, for scales where float32's main path itself is already breaking down.)
+    from the ray, above ~5e-12 when of similar size; a scene scaled by 1e-6 is well inside), or
+    both have a zero factor (exactly 0), and no coordinate exceeds 2^115. Where the equal products
+    lie below ``tiny`` (sheared coordinates made tiny by a direction component of 1e-30, or a tiny
+    scene; also where different products have a difference below float32's normal range, 2^-126,
+    which XLA's CPU backend flushes to zero), the sign is taken again from the edge's two x coordinates and two y coordinates each
+    scaled by a power of two that brings the pair's larger magnitude into [1, 2)
+    (:func:`_scaled_sign`; exact, and the same for both triangles of the edge), and the value is
+    then +-the smallest normal number: only its sign is meant. That work runs only on the rare
+    rays that need it (:func:`trail.lanes.only_where`). What is left undecided (a zero result):
+    an edge one of whose end points is, on both axes, below 2^-75 of the other's coordinates
+    without being 0 (a vertex 1e-23 of the edge's length from the ray), a coordinate that is
+    itself subnormal (read as zero by XLA's CPU backend), one above 2^115. Zero is the
+    conservative answer of the watertight test (the ray counts as on the edge), never a wrong
+    sign: the sign of the result is the exact sign or zero, always.
     """
     x, y = vec(x), vec(y)
-    f = _format(x[0].dtype)
     px = [_parts(c, zero) for c in x]
     py = [_parts(c, zero) for c in y]
-    tiny = jnp.asarray(f.tiny, x[0].dtype)
-
-    def det(i, j):
-        p1, e1 = _product(px[i], py[j], zero)
-        p2, e2 = _product(py[i], px[j], zero)
-        # p1 == p2: the determinant is e1 - e2, exact if |p1| = |p2| >= tiny (for p1 = p2 = 0 the
-        # products may have been flushed: answer 0); p1 != p2: its sign is exact anyway
-        val = jnp.where(p1 == p2, e1 - e2, p1 - p2)
-        exact = ((p1 != p2) | (jnp.abs(p1) >= tiny)) & ~jnp.isnan(val)  # NaN: a split overflowed
-        return jnp.where(exact, val, jnp.zeros_like(val))
-
     A, B, C = 0, 1, 2
-    return det(C, B), det(A, C), det(B, A)
+    pairs = ((C, B), (A, C), (B, A))
+    got = [_det_parts(px[i], py[j], py[i], px[j], zero) for i, j in pairs]
+    # below the range (equal products under ``tiny``, most often sheared coordinates made tiny
+    # by a tiny direction component): the sign again from the pair scaled up by powers of two,
+    # on the rare rays that need it (a pool-level cond, as for the fallback itself)
+    low = [lo for _, _, lo in got]
+    need = functools.reduce(jnp.logical_or, [jnp.any(lo) for lo in low])
+
+    def scaled(x, y, zero):
+        return [_scaled_sign(x[i], x[j], y[i], y[j], zero) for i, j in pairs]
+
+    def skip(x, y, zero):
+        return [jnp.zeros_like(x[0]) for _ in pairs]
+
+    signs = lanes.only_where(scaled, skip, need, x, y, zero, bucket=None)
+    return tuple(jnp.where(exact, val, jnp.where(lo, sg, jnp.zeros_like(val)))
+                 for (val, exact, lo), sg in zip(got, signs))
+
+
+def _det_parts(a: _Parts, b: _Parts, c: _Parts, d: _Parts, zero):
+    """a b - c d from split numbers: (value, exact, low). ``exact``: the value's sign is the
+    exact sign (p1 != p2, or equal products of at least ``tiny``: then the value is the exact
+    e1 - e2; or both products have a zero factor: exactly 0); ``low``: not exact because the
+    equal products lie below ``tiny`` (p1 = p2 = 0 from nonzero factors too: they may have been
+    flushed), or because different products have a difference below the normal range (flushed
+    to 0): the cases a power-of-two scaling repairs. Neither: a split overflowed (NaN)."""
+    tiny = jnp.asarray(_format(a.s.dtype).tiny, a.s.dtype)
+    p1, e1 = _product(a, b, zero)
+    p2, e2 = _product(c, d, zero)
+    val = jnp.where(p1 == p2, e1 - e2, p1 - p2)
+    ok = ~jnp.isnan(val)  # NaN: a split overflowed
+    # a product with a zero factor is exactly 0 (no flush): two of them give exactly 0
+    zeros = ((a.s == 0) | (b.s == 0)) & ((c.s == 0) | (d.s == 0))
+    # p1 != p2 whose difference is below the normal range reads 0 (flushed): low as well
+    low = ok & ~zeros & jnp.where(p1 == p2, jnp.abs(p1) < tiny, val == 0)
+    return val, ok & ~low, low
+
+
+def _scale_up(m):
+    """A power of two 2^k, k >= 0, with m 2^k in [1, 2) for a normal m in (0, 1), 1 for m >= 1,
+    2^(bias - 1) for 0 and subnormals (m >= 0, one float dtype). From the exponent bits:
+    multiplying by it is exact on normal numbers, and it depends on m's bits alone."""
+    it, mant, bias = (jnp.int64, 52, 1023) if m.dtype == jnp.float64 else (jnp.int32, 23, 127)
+    e = (jax.lax.bitcast_convert_type(m, it) >> mant) & (2 * bias + 1)
+    e = jnp.clip(e, 1, bias)
+    return jax.lax.bitcast_convert_type(((2 * bias - e) << mant).astype(it), m.dtype)
+
+
+def _scaled_sign(xi, xj, yi, yj, zero):
+    """The sign of xi yj - yi xj where its products lie below the exact range, as +-the smallest
+    normal number (0 where it is still undecided): the x pair scaled by 2^kx and the y pair by
+    2^ky, powers of two that bring each pair's larger magnitude into [1, 2) (exact; the sign of
+    the determinant is unchanged, and the factors depend on the unordered pair, so the two
+    triangles sharing the edge compute exactly opposite values). The magnitude is not the
+    determinant's: only its sign is used (and the smallest normal number leaves det = U + V + W
+    and the barycentrics of any triangle with a larger edge function unchanged)."""
+    fx = _scale_up(jnp.maximum(jnp.abs(xi), jnp.abs(xj)))
+    fy = _scale_up(jnp.maximum(jnp.abs(yi), jnp.abs(yj)))
+    a, b, c, d = (_parts(rounded(v * f, zero), zero) for v, f in ((xi, fx), (yj, fy), (yi, fy), (xj, fx)))
+    val, exact, _ = _det_parts(a, b, c, d, zero)
+    smallest = jnp.asarray(np.finfo(np.dtype(xi.dtype)).tiny, xi.dtype)
+    sign = jnp.where(val > 0, smallest, jnp.where(val < 0, -smallest, jnp.zeros_like(val)))
+    return jnp.where(exact, sign, jnp.zeros_like(val))
 
 
 def edge_exact(ax, ay, bx, by, zero):

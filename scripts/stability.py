@@ -76,6 +76,7 @@ from properties import hard_cases as hc  # noqa: E402  (numpy only: safe before 
 MESHES = ("torus", "fandisk", "box")
 PLACEMENTS = tuple(hc.TRANSFORMS)
 KIND_NAMES = ("random", "vertex", "edge")
+DIRECTION_KINDS = tuple("dir-" + c for c in hc.DIRECTION_CLASSES)  # --directions (issue 28)
 WINDOW = 2.0 ** -16  # "same t": relative window for double hits and float64 ties
 
 
@@ -378,7 +379,7 @@ def grazes(v, f, prim, o, d):
 
 
 def method_figures(r, res, gt, parity_rays, exact, v, f):
-    kinds = {k: r.kind == hc.KIND[k] for k in KIND_NAMES}
+    kinds = {k: r.kind == hc.KIND[k] for k in KIND_NAMES + DIRECTION_KINDS}
     out = {}
     for method, x in res.items():
         prim, t = x["prim"], x["t"].astype(np.float64)
@@ -477,6 +478,16 @@ def table(results, invalid):
                          f"par {cell('parity_errors'):>14s}  wrong {cell('wrong'):>14s}  graze {cell('grazes'):>14s}  "
                          f"tie {cell('ties'):>18s}")
         lines.append(f"{cfg:22s} exact vertex aim: {figs['exact_vertex_aim']:.3f}")
+    if any(f"rays_{DIRECTION_KINDS[0]}" in figs["trail-watertight"] for figs in results.values()):
+        lines.append("")
+        lines.append("per direction class (" + " / ".join(c for c in hc.DIRECTION_CLASSES)
+                     + "; rays from inside, --directions): rays, misses, double hits (window), parity errors")
+        for cfg, figs in results.items():
+            for method in ("trail-watertight", "trail-fast", "embree"):
+                fg = figs[method]
+                cell = lambda key: "/".join(str(fg.get(f"{key}_{k}", "-")) for k in DIRECTION_KINDS)  # noqa: E731
+                lines.append(f"{cfg:22s} {method:17s} rays {cell('rays'):>24s}  miss {cell('misses'):>16s}  "
+                             f"dbl {cell('double_window'):>16s}  par {cell('parity_errors'):>16s}")
     if invalid:
         lines.append("")
         lines.append(f"{'mesh':8s} {'method':17s} {'invalid rays':>12s} {'hits':>5s} {'steps max':>9s} "
@@ -571,6 +582,10 @@ def main(argv=None):
     p.add_argument("--invalid-rays", type=int, default=65536, help="NaN/inf rays per mesh; 0: skip")
     p.add_argument("--no-x64", action="store_true", help="skip the float64 ground truth")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--directions", type=float, default=0.0,
+                   help="this fraction of each configuration's rays from properties.hard_cases."
+                        "direction_rays (zero, -0, subnormal, tiny components, axis rays; issue 28), "
+                        "reported per class (default 0: the rays as before)")
     p.add_argument("--out", default=str(ROOT / "out" / "stability.json"))
     p.add_argument("--refigure", action="store_true",
                    help="recompute the figures and the table from the saved work files of --out "
@@ -625,7 +640,10 @@ def main(argv=None):
             v = hc.as_dtype(hc.transform(v0, **hc.TRANSFORMS[place]))
             t0 = time.perf_counter()
             pool = hc.interior_points(v, f, args.pool, seed=args.seed + 1)
-            r = hc.inside_rays(v, f, args.rays, seed=args.seed + 2, origins=pool)
+            m = int(round(args.rays * args.directions))
+            r = hc.inside_rays(v, f, args.rays - m, seed=args.seed + 2, origins=pool)
+            if m:  # the direction classes first: the parity rays are the first --parity-rays
+                r = hc.concat(hc.direction_rays(v, f, m, seed=args.seed + 3, origins=pool), r)
             timings[f"{cfg}/rays_s"] = time.perf_counter() - t0
             res = trace_methods(cfg, v, f, r, args, timings)
             exact = hc.exact_aim(r, v)

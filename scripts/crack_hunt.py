@@ -20,7 +20,11 @@ starts there, tmin = 0, tmax = inf, so every ray must hit. Real meshes get
 :func:`properties.hard_cases.inside_rays` (a third random, a third aimed exactly at vertices, a
 third at edge midpoints); CAD meshes half those and half
 :func:`properties.hard_cases.tjunction_rays` (exactly at T-junction vertices, at points of split
-edges, a few ulps past the vertices).
+edges, a few ulps past the vertices). A fraction ``--directions`` (default 0.4) of every pair's rays
+are :func:`properties.hard_cases.direction_rays` instead: the direction classes (an exactly +0,
+-0, float32-subnormal or tiny component, axis rays), each aimed at a vertex or edge midpoint whose
+coordinate the origin shares, the origin still inside with the margin; the table by ray kind
+gives their misses and double hits per placement.
 
 Methods: trail's :func:`trail.closest_hit` (R(k), k = ``--stack-size``, watertight test, BVH
 width ``--width``), and Embree 4 called directly through embreex as a user would
@@ -94,11 +98,14 @@ def cad_meshes(n: int, seed: int) -> list:
     return out
 
 
-def rays_for(mesh: Mesh, v, n, origins, seed) -> hc.Rays:
+def rays_for(mesh: Mesh, v, n, origins, seed, directions: float = 0.0) -> hc.Rays:
+    m = int(round(n * directions))
+    extra = [hc.direction_rays(v, mesh.faces, m, seed=seed + 2, origins=origins)] if m else []
+    n -= m
     if mesh.tjunctions is None or not mesh.tjunctions.size:
-        return hc.inside_rays(v, mesh.faces, n, seed=seed, origins=origins)
+        return hc.concat(hc.inside_rays(v, mesh.faces, n, seed=seed, origins=origins), *extra)
     return hc.concat(hc.tjunction_rays(v, mesh.tjunctions, n - n // 2, seed=seed, origins=origins),
-                     hc.inside_rays(v, mesh.faces, n // 2, seed=seed + 1, origins=origins))
+                     hc.inside_rays(v, mesh.faces, n // 2, seed=seed + 1, origins=origins), *extra)
 
 
 class Trail:
@@ -171,7 +178,7 @@ def hunt(args) -> dict:
             rows.append(row)
             print(f"{mesh.name:12s} {placement:11s} no interior points ({e})", flush=True)
             continue
-        r = rays_for(mesh, v, per, origins, seed)
+        r = rays_for(mesh, v, per, origins, seed, args.directions)
         row["prepare_s"] = time.perf_counter() - t0
         print(f"{mesh.name:12s} {placement:11s} {len(origins)} origins in {row['prepare_s']:.1f} s", flush=True)
         o = r.origins.astype(np.float32)
@@ -237,6 +244,33 @@ def markdown(res) -> str:
     return "\n".join(lines)
 
 
+def by_class(res) -> str:
+    """Misses and double hits per ray kind (the direction classes of
+    :func:`properties.hard_cases.direction_rays` first) and placement: each cell "misses + double
+    hits" of trail, then the kind's rays and Embree's misses over every placement."""
+    rows = [r for r in res["rows"] if r.get("rays")]
+    places = list(dict.fromkeys(r["placement"] for r in rows))
+    kinds = list(dict.fromkeys(k for r in rows for k in r.get("by_kind", {})))
+    kinds = [k for k in kinds if k.startswith("dir-")] + [k for k in kinds if not k.startswith("dir-")]
+    lines = ["| ray kind | " + " | ".join(places) + " | rays | trail misses | trail double | Embree misses |",
+             "|---|" + "---:|" * (len(places) + 4)]
+    for k in kinds:
+        cells, n, tm, td, em = [], 0, 0, 0, 0
+        for p in places:
+            got = [r["by_kind"][k] for r in rows if r["placement"] == p and k in r.get("by_kind", {})]
+            if not got:
+                cells.append("-")
+                continue
+            m, d = sum(g["trail"] for g in got), sum(g.get("trail_double", 0) for g in got)
+            cells.append(f"{m} + {d}")
+            n += sum(g["rays"] for g in got)
+            tm, td, em = tm + m, td + d, em + sum(g["embree"] for g in got)
+        lines.append(f"| {k} | " + " | ".join(cells) + f" | {n:,} | {tm} | {td} | {em} |")
+    lines.append("")
+    lines.append("Cells: trail misses + trail double hits of that kind's rays at that placement, over every mesh.")
+    return "\n".join(lines)
+
+
 def pivot(res) -> str:
     """The table as mesh x placement: each cell "trail / Embree" miss counts of that cell's rays
     (the same number in every cell: the header says how many), then trail's double hits after
@@ -283,6 +317,11 @@ def main(argv=None) -> int:
                    "a placement counts as having no inside left")
     p.add_argument("--margin", type=float, default=1e-3, help="origin distance from the surface, "
                    "in bounding-box diagonals")
+    p.add_argument("--directions", type=float, default=0.4,
+                   help="this fraction of each pair's rays from the direction classes "
+                        "(properties.hard_cases.direction_rays: +0, -0, subnormal and tiny components, "
+                        "axis rays, origins sharing the target's coordinate; default 0.4; 0: as before "
+                        "issue 28)")
     p.add_argument("--width", type=int, default=4)
     p.add_argument("--stack-size", type=int, default=5)
     p.add_argument("--batch", type=int, default=8192)
@@ -294,14 +333,14 @@ def main(argv=None) -> int:
     if args.markdown:  # --out may name several runs (comma separated): one table of all rows
         runs = [json.loads(pathlib.Path(x).read_text()) for x in args.out.split(",")]
         res = dict(args=runs[0]["args"], rows=[r for run in runs for r in run["rows"]])
-        print(pivot(res) + "\n\n" + markdown(res))
+        print(pivot(res) + "\n\n" + by_class(res) + "\n\n" + markdown(res))
         return 0
     t0 = time.perf_counter()
     res = hunt(args)
     res["seconds"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))
-    table = pivot(res) + "\n\n" + markdown(res)
+    table = pivot(res) + "\n\n" + by_class(res) + "\n\n" + markdown(res)
     out.with_suffix(".md").write_text(table + "\n")
     print(table)
     total = sum(r.get("trail_misses", 0) + r.get("trail_double", 0) for r in res["rows"])

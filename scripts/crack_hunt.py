@@ -206,6 +206,10 @@ def hunt(args) -> dict:
                                  direction=[float(x).hex() for x in d[i]])
                             for i in bad[:8]]
         rows.append(row)
+        if args.out:  # what is finished so far: a run that is stopped keeps it
+            out = pathlib.Path(args.out)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps(dict(args=vars(args), rows=rows, complete=False), indent=1))
         print(f"{mesh.name:12s} {placement:11s} {len(r):8d} rays: trail {row['trail_misses']:5d} "
               f"embree {row['embree_misses']:5d} misses, trail {row['trail_double']:5d} double hits "
               f"({row['trail_s']:.1f} s, {row['embree_s']:.2f} s)", flush=True)

@@ -420,7 +420,7 @@ def test_tie_mutant_is_caught(mutant):
 
 def test_documented_limits():
     """docs/watertightness.md, "Where exactly once cannot hold": the examples as the page states
-    them, in every exact path."""
+    them, in every exact path (the origin on the surface too, issue 28)."""
     a, b, e, d = (np.array(p) for p in ((0.0, 0, 0), (4.0, 2, 1), (3.0, -2, 0), (1.0, 4, 1)))
     m = (a + b) / 2
     tj = np.array([[a, b, e], [b, m, d], [m, a, d], [b, a, m]])  # N, H1, H2, sliver
@@ -449,3 +449,32 @@ def test_documented_limits():
         x0 = np.all(v[f][:, :, 0] == 0, axis=1)
         x2 = np.all(v[f][:, :, 0] == 2, axis=1)
         assert along.sum() == 2 and along[x0].sum() == 1 and along[x2].sum() == 1, path
+        # an origin on the surface, the ray in its face's plane (issue 28): from the top face
+        # y = 2 the moved ray passes outside (0 hits), from the bottom face y = 0 inside (the
+        # face x = 0 once); -0 in place of +0 changes nothing
+        on = hits(np.array([[1, 2, 1.0], [1, 0, 1.0], [1, 2, 1.0], [1, 0, 1.0]]),
+                  np.array([[-1, 0, 0.0], [-1, 0, 0.0], [-1, -0.0, 0.0], [-1, -0.0, -0.0]]), v[f], path=path)
+        assert on.sum(axis=1).tolist() == [0, 1, 0, 1] and on[1, x0].sum() == 1, path
+
+
+def test_issue_28_example_starts_on_the_surface():
+    """The deep hunt's example miss (box.STL translated by (1, 0.37, -0.61) 1e4 |extents|): its
+    float32 origin lies on the top face (distance 0; its generalised winding number reads 1, a
+    coplanar triangle's solid angle being atan2(+-0, negative)), and the ray runs in that face's
+    plane: the documented limit above, not a ray from inside. The brute force misses it."""
+    import trail
+    from trail.scene import shared_scenes
+
+    box = [p for p in shared_scenes() if p.name == "box.STL"]
+    if not box:
+        pytest.skip("the shared scenes are not beside the checkout")
+    from trail import scene
+
+    v, f = scene.load(box[0])
+    v = hc.as_dtype(v + np.array([1, 0.37, -0.61]) * 1e4 * np.linalg.norm(np.ptp(v, axis=0)))
+    o = np.array([[93212.16, 34492.855, -56849.03]], np.float32)
+    d = np.array([[-0.9709259, 0, 0.23938015]], np.float32)
+    assert o[0, 1] == v[:, 1].max() and d[0, 1] == 0
+    assert hc.surface_distance(v, f, o.astype(np.float64))[0] == 0
+    bvh = trail.build(v, f, width=6)
+    assert int(trail.closest_hit_brute_force(bvh, o, d).prim[0]) == -1

@@ -57,8 +57,16 @@ def parts(P, v, f, o, d):
                                          np.asarray(bvh.count)[pick[:, 0], pick[:, 1]]), jnp.int32)
     q0 = jax.vmap(lambda r: visit.Query(I.no_hit(jnp.float32), jnp.asarray(0, jnp.int32)))(rays)
 
+    import inspect
+
+    if "tab" in inspect.signature(visit.visit_leaf).parameters:  # visit_leaf(tab, max_leaf, ...)
+        tab = visit.tables(bvh)
+        head = (tab, bvh.max_leaf)
+    else:  # the older visit_leaf(bvh, ...)
+        head = (bvh,)
+
     def leaf(c):
-        q, _ = jax.vmap(lambda r, ref, q: visit.visit_leaf(bvh, r, ref, q, jnp.inf, True, "watertight",
+        q, _ = jax.vmap(lambda r, ref, q: visit.visit_leaf(*head, r, ref, q, jnp.inf, True, "watertight",
                                                            "closest"))(rays, c[0], c[1])
         return jnp.roll(c[0], 1), q
 

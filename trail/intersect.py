@@ -30,7 +30,9 @@ Rounding is named where it is handled:
   finite wherever the inside test says hit (:func:`hit_distance`), so the inside test's
   watertightness is never lost to the distance;
 - an edge function that comes out exactly zero is recomputed with its sign exact, in float32
-  without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products);
+  without x64 (:func:`edges_exact`: Veltkamp's splitting and Dekker's error-free products; below
+  their range, as tiny direction components make it, from the edge's coordinates scaled by
+  powers of two);
   one that is exactly zero then (the ray meets the edge's line) gets the sign of a tie rule
   (:func:`edge_sign`), the same for every triangle around the edge, so a ray through a shared
   edge or vertex is accepted by exactly one triangle around it (docs/watertightness.md);
@@ -283,8 +285,9 @@ def edges_exact(x, y, zero):
     both have a zero factor (exactly 0), and no coordinate exceeds 2^115. Where the equal products
     lie below ``tiny`` (sheared coordinates made tiny by a direction component of 1e-30, or a tiny
     scene; also where different products have a difference below float32's normal range, 2^-126,
-    which XLA's CPU backend flushes to zero), the sign is taken again from the edge's two x coordinates and two y coordinates each
-    scaled by a power of two that brings the pair's larger magnitude into [1, 2)
+    which XLA's CPU backend flushes to zero), the sign is taken again from the edge's two x
+    coordinates and two y coordinates each scaled by a power of two that brings the pair's larger
+    magnitude into [1, 2)
     (:func:`_scaled_sign`; exact, and the same for both triangles of the edge), and the value is
     then +-the smallest normal number: only its sign is meant. That work runs only on the rare
     rays that need it (:func:`trail.lanes.only_where`). What is left undecided (a zero result):

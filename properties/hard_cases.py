@@ -526,7 +526,10 @@ def direction_rays(vertices, faces, n: int, *, seed: int, origins, classes=None,
             if shared == 2:
                 cand[rows, a2] = p[rows, a2]
             cand = as_dtype(cand, dtype)
-            ok = np.abs(winding_numbers(v, f, cand) - 1) < 1e-6
+            # the aim must leave a nonzero component besides the shared ones (a far placement's
+            # coarse lattice can make the target differ from the moved origin only there)
+            ok = (as_dtype(p - cand, dtype) != 0).any(axis=1)
+            ok[ok] = np.abs(winding_numbers(v, f, cand[ok]) - 1) < 1e-6
             if ok.any():
                 near = surface_distance(v, f, cand[ok], within=margin * diag) < margin * diag
                 ok[np.flatnonzero(ok)[near]] = False
@@ -551,6 +554,10 @@ def direction_rays(vertices, faces, n: int, *, seed: int, origins, classes=None,
         o[rows], p[rows], target[rows], ax[rows] = ao[j], ap[j], at[j], aa[j]
     d = as_dtype(p - o, dtype)
     rows = np.arange(n)
+    # an unmoved origin (the last try's fallback) may differ from the target on the chosen axis
+    # alone: take the class's component on another axis then, never the dominant one
+    dom = np.argmax(np.abs(d), axis=1)
+    ax[:, 0] = np.where(~is_axis & (ax[:, 0] == dom), (dom + 1) % 3, ax[:, 0])
     sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
     mag = np.linalg.norm(d, axis=1)
     mag = np.where(mag > 0, mag, diag if diag > 0 else 1.0)

@@ -269,6 +269,8 @@ def test_direction_rays_are_from_inside_in_their_class_and_share_the_targets_coo
     diag = np.linalg.norm(np.ptp(v, axis=0))
     assert np.allclose(hc.winding_numbers(v, m.faces, r.origins), 1, atol=1e-6)
     assert (hc.surface_distance(v, m.faces, r.origins) >= 1e-3 * diag).all()
+    # a valid ray: some component a normal float (a subnormal alone reads as zero on XLA's CPU)
+    assert (np.abs(r.directions) >= np.finfo(np.float32).tiny).any(axis=1).all(), placement
     c = _component_classes(r)
     kind = {name: r.kind == hc.KIND["dir-" + name] for name in hc.DIRECTION_CLASSES}
     assert all(k.sum() == 100 for k in kind.values())

@@ -297,7 +297,8 @@ def pivot(res) -> str:
         n_all, t_all, e_all, d_all = n_all + n, t_all + t, e_all + e, d_all + dd
         cells = [f"{g['trail_misses']} / {g['embree_misses']} + {g.get('trail_double', '-')}"
                  if g and g.get("rays") else "-" for g in got]
-        lines.append(f"| {m} ({got[0]['triangles']:,}) | " + " | ".join(cells)
+        tri = next(g["triangles"] for g in got if g)
+        lines.append(f"| {m} ({tri:,}) | " + " | ".join(cells)
                      + f" | {n:,} | {pm(t, n):.1f} | {pm(dd, n):.1f} | {pm(e, n):.1f} |")
     lines.append(f"| **all** | " + " | ".join("" for _ in places)
                  + f" | **{n_all:,}** | **{pm(t_all, n_all):.2f}** ({t_all}) | "

@@ -764,20 +764,23 @@ class ProtocolTraversal:
     """An implementation of :mod:`properties.protocol` (``trail prove --impl MODULE:NAME``) as
     the prover's traversal. Per configuration it hands the implementation the BVH arrays in the
     protocol's layout (cut to the tree's true width; padding rows are all-EMPTY, padding triangle
-    rows have prim -1), the one ray, and calls it for every k of the bounds and k = None (its
-    full stack, cull none and distance), with each culling variant and query kind it declares.
+    rows have prim -1) and the one ray, for every k of the bounds and k = None (its full stack,
+    cull none and distance), with each culling variant and query kind it declares: one
+    :func:`properties.protocol.run_batch` per (k, cull, query) over the whole batch, so an
+    implementation with ``trace_batch`` answers thousands of trees in one call (without it,
+    one ``trace`` call per tree, the answers still gathered at once).
 
     The theorems are stated against the implementation's own full-stack mode: "brute force" in
     the :class:`Results` is its F (cull none, closest hit), compared with the configuration's own
     answer by its declared comparison (``"bitwise"``: t exactly; ``"prim"``: the same primitive,
-    t within ``t_tolerance`` relative, see :attr:`t_tolerance`), and R(k), F+cull against it bit
-    for bit (t, prim, u, v: one arithmetic). Variants it does not declare are never called and
-    never judged (:attr:`declared`, which :func:`check` reads); fields it does not report are
-    marked so (``Runs.reported``) and judged as :mod:`properties.reported` says, as ``trail
-    check`` judges them. One Python call per configuration and variant: slow, use ``--limit``
-    or small bounds."""
+    t within ``t_tolerance`` relative, see :attr:`t_tolerance`; with ``t_ties = "any"`` a tie
+    in t may return any primitive hit at that t), and R(k), F+cull against it bit for bit (t,
+    prim, u, v: one arithmetic). Variants it does not declare are never called and never judged
+    (:attr:`declared`, which :func:`check` reads); fields it does not report are marked so
+    (``Runs.reported``) and judged as :mod:`properties.reported` says, as ``trail check`` judges
+    them. ``chunk``: trees per call at most."""
 
-    def __init__(self, impl):
+    def __init__(self, impl, chunk: int = 8192):
         from properties import protocol
 
         self.impl = protocol.validate(impl)
@@ -785,36 +788,68 @@ class ProtocolTraversal:
         self.culls, self.queries = protocol.culls_of(impl), protocol.queries_of(impl)
         compare, tol = protocol.compare_of(impl)
         self.t_tolerance = 0.0 if compare == "bitwise" else tol
+        self.t_ties = protocol.intersector_of(impl)["t_ties"]
+        self.chunk = int(chunk)
         self.declared = np.array([[c in self.culls and q in self.queries for q in QUERIES]
                                   for c in CULLS])
 
     def __call__(self, batch: Batch, bucket: Bucket, ks: Sequence[int]) -> Results:
         from properties import protocol
 
-        rays = protocol.Rays(ORIGIN[None].copy(), DIRECTION[None].copy(), np.zeros(1, np.float32),
-                             np.full(1, np.inf, np.float32))
+        ray = protocol.Rays(ORIGIN[None].copy(), DIRECTION[None].copy(), np.zeros(1, np.float32),
+                            np.full(1, np.inf, np.float32))
         b, cap = len(batch.width), bucket.record
         full, rs = _blank((b, 2, 3), cap), _blank((b, len(ks), 3, 3), cap)
         cq = [(ci, c, qi, q) for ci, c in enumerate(CULLS) for qi, q in enumerate(QUERIES)
               if self.declared[ci, qi]]
-        for i in range(b):
-            w = int(batch.width[i])
-            arrays = protocol.Arrays(
-                kind=np.ascontiguousarray(batch.kind[i, :, :w]),
-                index=np.ascontiguousarray(batch.index[i, :, :w]),
-                count=np.ascontiguousarray(batch.count[i, :, :w]),
-                lo=np.ascontiguousarray(batch.lo[i, :, :w]), hi=np.ascontiguousarray(batch.hi[i, :, :w]),
-                tri=np.ascontiguousarray(batch.tri[i]), prim=np.ascontiguousarray(batch.prim[i]),
-                width=w, depth=int(batch.depth[i]))
+        trees = [_arrays_of(batch, i) for i in range(b)]
+        rays = [ray] * b
+        for s in range(0, b, self.chunk):
+            part, at = trees[s:s + self.chunk], slice(s, min(b, s + self.chunk))
             for ci, c, qi, q in cq:
                 if ci < 2:
-                    _put(full, (i, ci, qi), protocol.run(self.impl, arrays, rays, k=None, cull=c, query=q))
+                    _put_all(full, (at, ci, qi), protocol.run_batch(self.impl, part, rays[:len(part)],
+                                                                    k=None, cull=c, query=q))
                 for ki, k in enumerate(ks):
-                    _put(rs, (i, ki, ci, qi), protocol.run(self.impl, arrays, rays, k=int(k), cull=c, query=q))
+                    _put_all(rs, (at, ki, ci, qi), protocol.run_batch(self.impl, part, rays[:len(part)],
+                                                                      k=int(k), cull=c, query=q))
         brute = {f: x[:, 0, 0] for f, x in full.items()}
         # its F's closest-hit run stands in for brute force: no count of every triangle hit
         brute["reported"] = brute["reported"] & ~P.BIT["n_hits"]
         return Results(Runs(**brute), Runs(**full), Runs(**rs))
+
+
+def _arrays_of(batch: Batch, i: int):
+    """Configuration ``i`` of a batch as :class:`properties.protocol.Arrays`, cut to its width."""
+    from properties import protocol
+
+    w = int(batch.width[i])
+    return protocol.Arrays(
+        kind=np.ascontiguousarray(batch.kind[i, :, :w]), index=np.ascontiguousarray(batch.index[i, :, :w]),
+        count=np.ascontiguousarray(batch.count[i, :, :w]), lo=np.ascontiguousarray(batch.lo[i, :, :w]),
+        hi=np.ascontiguousarray(batch.hi[i, :, :w]), tri=np.ascontiguousarray(batch.tri[i]),
+        prim=np.ascontiguousarray(batch.prim[i]), width=w, depth=int(batch.depth[i]))
+
+
+def _put_all(runs: dict, at, r) -> None:
+    """Protocol answers of one ray per tree (a harness.Result over the trees ``at[0]`` selects)
+    into the arrays at index ``at``."""
+    runs["t"][at], runs["prim"][at] = r.t, r.prim
+    bits = 0
+    for f, x in P.optional_of(r).items():
+        if x is not None:
+            runs[f][at] = x
+            bits |= int(P.BIT[f])
+    runs["reported"][at] = bits
+    miss = runs["t"][at] == np.inf  # a miss has no barycentrics (as the kernels' results say)
+    for f in ("u", "v"):
+        runs[f][at] = np.where(miss, 0.0, runs[f][at])
+    n = np.asarray(r.n_leaves, np.int32)
+    runs["n_leaves"][at] = n  # more than the record holds: check() reads it as an overflow
+    m = min(runs["leaves"].shape[-1], r.leaves.shape[1])
+    rec = np.full((len(n), runs["leaves"].shape[-1]), -1, np.int32)
+    rec[:, :m] = np.where(np.arange(m) < n[:, None], r.leaves[:, :m], -1)
+    runs["leaves"][at] = rec
 
 
 def _blank(shape, cap, dtype=np.float64) -> dict:
@@ -826,23 +861,6 @@ def _blank(shape, cap, dtype=np.float64) -> dict:
     out["reported"] = np.zeros(shape, np.uint8)
     out["leaves"] = np.full(shape + (cap,), -1, np.int32)
     return out
-
-
-def _put(runs: dict, at, r) -> None:
-    """One protocol answer (a harness.Result for one ray) into the arrays at index ``at``."""
-    runs["t"][at], runs["prim"][at] = r.t[0], r.prim[0]
-    bits = 0
-    for f, x in P.optional_of(r).items():
-        if x is not None:
-            runs[f][at] = x[0]
-            bits |= int(P.BIT[f])
-    runs["reported"][at] = bits
-    if runs["t"][at] == np.inf:  # a miss has no barycentrics (as the kernels' results say)
-        runs["u"][at] = runs["v"][at] = 0.0
-    n = int(r.n_leaves[0])
-    runs["n_leaves"][at] = n  # more than the record holds: check() reads it as an overflow
-    m = min(n, runs["leaves"].shape[-1], r.leaves.shape[1])
-    runs["leaves"][at][:m] = r.leaves[0, :m]
 
 
 # ------------------------------------------------------------------------------------ theorems
@@ -907,7 +925,7 @@ def _at(runs: Runs, *index) -> Runs:
 
 
 def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False,
-          t_tolerance: float = 0.0, declared=None):
+          t_tolerance: float = 0.0, declared=None, t_ties: str = "smaller-prim"):
     """The theorems on plain results (module docstring: Theorems checked). Returns {theorem:
     failure mask [B, K, 3, 3]}; with ``judged``, also {theorem: [B] whether the theorem judged
     the configuration at all} (no_restart only where some k >= F's deepest stack use).
@@ -915,7 +933,8 @@ def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False
     configuration's own (an implementation compared by primitive, see ProtocolTraversal).
     ``declared`` [3, 3] (cull x query, default all): the variants that ran; a clause that
     compares a variant that did not is not judged, and no variant that did not is failed.
-    Optional fields are judged where reported (:mod:`properties.reported`, the same clauses as
+    ``t_ties`` "any" (an implementation's declaration): on a tie in t any primitive hit at that
+    t is the configuration's answer, not only the smaller. Optional fields are judged where reported (:mod:`properties.reported`, the same clauses as
     :mod:`properties.theorems`)."""
     F, R, brute = res.full, res.restart, res.brute
     b = len(brute.t)
@@ -937,7 +956,8 @@ def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False
     with np.errstate(invalid="ignore"):
         near = (brute.t == batch.expect_t) | (np.abs(brute.t - batch.expect_t)
                                               <= t_tolerance * np.abs(batch.expect_t))
-    realised = near & (brute.prim == batch.expect_prim)
+    realised = near & ((brute.prim == batch.expect_prim) | (_tied(batch, brute.prim) if t_ties == "any"
+                                                           else False))
     f_bad = (P.hit_differs(_at(F, every, every, 0), lead(brute, 1), bits=True) & dec[:2, 0]).any(axis=1)
     r_bad = P.hit_differs(_at(R, every, every, every, 0), lead(brute, 2), bits=True)  # [B, K, 3]
     out["closest_hit"] = ~per_config(realised & ~f_bad) | np.broadcast_to(r_bad[..., None], shape)
@@ -1003,6 +1023,16 @@ def check(res: Results, batch: Batch, ks: Sequence[int], *, judged: bool = False
     seen["no_restart"] = seen_nr
     seen["fixed_interval"] = np.full(b, bool(dec[0, 1] or dec[0, 2]))  # its queries declared
     return out, seen
+
+
+def _tied(batch: Batch, prim) -> np.ndarray:
+    """[B] whether ``prim`` is a primitive the configuration's ray hits at its closest t (a hit
+    triangle of :func:`realise` lies in the plane x = its distance, its second vertex at y = 2;
+    the ray runs along +x)."""
+    tri = np.asarray(batch.tri)
+    hit = (tri[:, :, 1, 1] == 2) & (np.asarray(batch.prim) >= 0)
+    at_t = hit & (tri[:, :, 0, 0] == np.asarray(batch.expect_t)[:, None])
+    return (at_t & (np.asarray(batch.prim) == np.asarray(prim)[:, None])).any(axis=1)
 
 
 # ------------------------------------------------------------------------------------ the prover
@@ -1174,7 +1204,7 @@ def _judge_batch(traced: Traced, traversal, ks) -> dict:
     for idxs, bt, res in traced.groups:
         n += len(bt.width)
         fails, seen = check(res, bt, ks, judged=True, t_tolerance=getattr(traversal, "t_tolerance", 0.0),
-                            declared=declared)
+                            declared=declared, t_ties=getattr(traversal, "t_ties", "smaller-prim"))
         sizes = [len(meta[i][1].order) for i in idxs]
         which = np.repeat(np.asarray(idxs), sizes)  # the shape's place in the batch
         offset = np.cumsum([0] + sizes)
@@ -1374,8 +1404,8 @@ def add_arguments(p):
     p.add_argument("--repro-dir", default="fuzz/found", help="where counterexamples are written")
     p.add_argument("--impl", default=None, metavar="MODULE:NAME",
                    help="prove an external properties.Traversal instead of trail's kernels (one "
-                        "Python call per configuration and variant: use --limit or small bounds, "
-                        "e.g. --bounds tiny)")
+                        "trace_batch call per variant and --chunk trees where it has one, else one "
+                        "trace call per tree and variant: then use --limit or --bounds tiny)")
     return p
 
 
@@ -1398,7 +1428,7 @@ def run_from_args(args) -> int:
             from properties import protocol
 
             impl = protocol.load(args.impl)
-            traversal = ProtocolTraversal(impl)
+            traversal = ProtocolTraversal(impl, chunk=args.chunk)
         else:
             traversal = KernelTraversal(args.chunk)
     except ValueError as e:

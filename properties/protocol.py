@@ -71,9 +71,12 @@ EMPTY, NODE, LEAF = 0, 1, 2
 CULLS = ("none", "distance", "parent")
 QUERIES = ("closest", "any", "all")
 COMPARES = ("bitwise", "prim")
+T_TIES = ("smaller-prim", "any")
+INTERSECTOR = ("watertight", "exactly_once", "t_ties")  # what an intersector declares
 
-__all__ = ["Answer", "Arrays", "COMPARES", "CULLS", "QUERIES", "Rays", "Traversal", "arrays_of",
-           "load", "normalize", "rays_of", "run", "spec_of", "validate"]
+__all__ = ["Answer", "Arrays", "COMPARES", "CULLS", "QUERIES", "Rays", "T_TIES", "Traversal",
+           "arrays_of", "intersector_of", "load", "normalize", "rays_of", "run", "run_batch",
+           "spec_of", "validate"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -170,7 +173,26 @@ class Traversal(Protocol):
     ``t_tolerance``: how its closest hits are judged against other arithmetic (module
     docstring). ``trace(bvh, rays, k=, cull=, query=)``: k an int 0 ... 32 (a short stack of k
     entries) or None (a full stack: F; asked only with cull "none" or "distance", the latter
-    F+cull)."""
+    F+cull).
+
+    What the intersector promises (optional, :func:`intersector_of` fills the defaults):
+    ``watertight`` (default False): every ray from strictly inside a closed mesh hits, at every
+    placement and for rays through vertices and edges (the hard-case theorems
+    ``rays_from_inside_hit``, ``hard_cases_bit_identical``'s inside rays and the conformance
+    square are stated for it); ``exactly_once`` (default False, needs ``watertight`` and the
+    "all" query): a ray crossing a closed surface is counted once per crossing, so the
+    all-hits count has the winding number's parity (``all_hits_parity``,
+    ``hard_cases_all_hits_parity``) and each ray of the conformance square hits exactly one
+    triangle; ``t_ties`` (default "smaller-prim"): which of several triangles hit at one t a
+    closest-hit query returns, "smaller-prim" (the paper's rule, judged by ``trail prove``'s
+    tied configurations) or "any" (any of them; only with ``compare = "prim"``).
+
+    ``trace_batch(bvhs, rays, *, k, cull, query)`` (optional): many trees in one call,
+    ``bvhs`` a list of :class:`Arrays` and ``rays`` a list of :class:`Rays` of the same length
+    (tree i's rays), answered by one :class:`Answer` over the rays of all trees in order
+    (tree 0's first; each leaf named in its own tree's rows). When present every command calls
+    it (``trail check`` and ``trail fuzz`` with one tree, ``trail prove`` with thousands);
+    without it they loop over ``trace``."""
 
     culls: Sequence[str]
     queries: Sequence[str]
@@ -202,7 +224,44 @@ def validate(impl) -> Any:
         raise ValueError(f"{name}.t_tolerance={tol!r} must be a finite number >= 0")
     if compare == "prim" and tol == 0:
         raise ValueError(f"{name}.compare='prim' needs t_tolerance > 0 (relative), got 0")
+    batch = getattr(impl, "trace_batch", None)
+    if batch is not None and not callable(batch):
+        raise ValueError(f"{name}.trace_batch is not callable: trace_batch(bvhs, rays, *, k, cull, "
+                         "query) or leave it out")
+    for flag in ("watertight", "exactly_once"):
+        value = getattr(impl, flag, False)
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"{name}.{flag}={value!r} must be True or False")
+    declared = intersector_of(impl)
+    if declared["exactly_once"] and not declared["watertight"]:
+        raise ValueError(f"{name}.exactly_once=True needs watertight=True (a crossing counted "
+                         "once is never missed)")
+    if declared["exactly_once"] and "all" not in queries:
+        raise ValueError(f"{name}.exactly_once=True needs the 'all' query (the all-hits count is "
+                         f"what is judged); queries={queries!r}")
+    if declared["t_ties"] not in T_TIES:
+        raise ValueError(f"{name}.t_ties={declared['t_ties']!r} is not one of {T_TIES}")
+    if declared["t_ties"] == "any" and compare == "bitwise":
+        raise ValueError(f"{name}.t_ties='any' with compare='bitwise': bit for bit with trail means "
+                         "ties go to the smaller prim; use compare='prim' or t_ties='smaller-prim'")
     return impl
+
+
+def intersector_of(impl) -> dict:
+    """What ``impl``'s intersector declares: {"watertight": bool, "exactly_once": bool,
+    "t_ties": str}, the defaults (False, False, "smaller-prim") filled in. Trail's own kernels
+    (None) declare True, True, "smaller-prim"."""
+    if impl is None:
+        return {"watertight": True, "exactly_once": True, "t_ties": "smaller-prim"}
+    return {"watertight": bool(getattr(impl, "watertight", False)),
+            "exactly_once": bool(getattr(impl, "exactly_once", False)),
+            "t_ties": getattr(impl, "t_ties", "smaller-prim")}
+
+
+def declares(impl, *promises) -> bool:
+    """Whether ``impl`` declares every one of ``promises`` ("watertight", "exactly_once")."""
+    got = intersector_of(impl)
+    return all(bool(got[p]) for p in promises)
 
 
 def culls_of(impl) -> tuple:
@@ -315,8 +374,55 @@ def run(impl, bvh: Arrays, rays: Rays, *, k: Optional[int], cull: str = "none",
         raise ValueError(f"query={query!r} is not among {type(impl).__name__}.queries={queries_of(impl)}")
     if k is None and cull == "parent":
         raise ValueError("k=None (a full stack) is asked only with cull 'none' or 'distance'")
+    if getattr(impl, "trace_batch", None) is not None:  # the entry point prove calls, checked too
+        return run_batch(impl, [bvh], [rays], k=k, cull=cull, query=query)
     return normalize(impl.trace(bvh, rays, k=k, cull=cull, query=query), len(rays),
                      where=f"{type(impl).__name__}.trace(k={k}, cull={cull!r}, query={query!r})")
+
+
+def run_batch(impl, bvhs: Sequence[Arrays], rays: Sequence[Rays], *, k: Optional[int],
+              cull: str = "none", query: str = "closest"):
+    """Every tree of ``bvhs`` with its rays (``rays[i]`` for ``bvhs[i]``) in one
+    :class:`properties.harness.Result` over all the rays in order: one call of
+    ``impl.trace_batch`` where it has one, else one :func:`run` per tree, concatenated (visit
+    records padded to the widest)."""
+    if len(bvhs) != len(rays):
+        raise ValueError(f"run_batch: {len(bvhs)} trees but {len(rays)} ray sets")
+    batch = getattr(impl, "trace_batch", None)
+    if batch is None:
+        return concat_results([run(impl, b, r, k=k, cull=cull, query=query) for b, r in zip(bvhs, rays)])
+    if cull not in culls_of(impl):
+        raise ValueError(f"cull={cull!r} is not among {type(impl).__name__}.culls={culls_of(impl)}")
+    if query not in queries_of(impl):
+        raise ValueError(f"query={query!r} is not among {type(impl).__name__}.queries={queries_of(impl)}")
+    if k is None and cull == "parent":
+        raise ValueError("k=None (a full stack) is asked only with cull 'none' or 'distance'")
+    n = sum(len(r) for r in rays)
+    return normalize(batch(list(bvhs), list(rays), k=k, cull=cull, query=query), n,
+                     where=f"{type(impl).__name__}.trace_batch({len(bvhs)} trees, k={k}, "
+                           f"cull={cull!r}, query={query!r})")
+
+
+def concat_results(results):
+    """:class:`properties.harness.Result` s of consecutive rays as one (a field reported by
+    only some is None; visit records padded with -1 to the widest)."""
+    from trail.visit import Stats
+
+    from .harness import Result
+
+    def cat(xs):
+        return None if any(x is None for x in xs) else np.concatenate([np.asarray(x) for x in xs])
+
+    if len(results) == 1:
+        return results[0]
+    cap = max([1] + [r.leaves.shape[1] for r in results])
+    leaves = np.concatenate([np.pad(np.asarray(r.leaves, np.int32), ((0, 0), (0, cap - r.leaves.shape[1])),
+                                    constant_values=-1) for r in results]) if results else np.zeros((0, 1), np.int32)
+    stats = Stats(**{f: cat([getattr(r.stats, f) for r in results]) for f in Stats._fields})
+    return Result(t=cat([r.t for r in results]), prim=cat([r.prim for r in results]),
+                  u=cat([r.u for r in results]), v=cat([r.v for r in results]),
+                  n_hits=cat([r.n_hits for r in results]), stats=stats, leaves=leaves,
+                  n_leaves=cat([r.n_leaves for r in results]))
 
 
 def normalize(answer, n: int, *, where: str = "answer"):

@@ -4,11 +4,15 @@ example of ``docs/byo-traversal.md`` for anyone with a C, C++ or CUDA model.
 ``short_stack.c`` (beside this file) reads the arrays of :mod:`properties.protocol` straight
 from numpy's buffers; :class:`CTraversal` compiles it (``cc``, or ``$CC``) into a temporary
 folder when made, and answers :meth:`properties.Traversal.trace` by one call of its
-``trace()``. Check it with ``trail check --impl properties.c_abi:CTraversal``.
+``trace()`` and the optional ``trace_batch`` (many trees) by one call of its ``trace_batch()``,
+the trees' arrays packed end to end and described by an array of ``bvh_t`` filled by numpy.
+Check it with ``trail check --impl properties.c_abi:CTraversal``; ``trail prove --impl
+properties.c_abi:CTraversal --bounds ci`` makes one call per variant for thousands of trees.
 
 It declares what it implements and how to judge it: culling "none" and "distance" (not
 "parent"), every query kind, ``compare = "prim"`` with ``t_tolerance = 1e-5`` (float32
-arithmetic of its own: Moller-Trumbore, so not watertight: ``watertight = False``).
+arithmetic of its own: Moller-Trumbore, so neither watertight nor exactly once: ``watertight =
+False``, ``exactly_once = False``; ties in t go to the smaller prim, ``t_ties = "smaller-prim"``).
 """
 
 from __future__ import annotations
@@ -77,7 +81,9 @@ class CTraversal:
     queries = ("closest", "any", "all")
     compare = "prim"
     t_tolerance = 1e-5
-    watertight = False
+    watertight = False  # Moller-Trumbore: a ray through a shared edge may slip between triangles
+    exactly_once = False
+    t_ties = "smaller-prim"
 
     CULL = {"none": 0, "distance": 1}
     QUERY = {"closest": 0, "any": 1, "all": 2}
@@ -88,6 +94,10 @@ class CTraversal:
         self.lib.trace.restype = ctypes.c_int
         self.lib.trace.argtypes = [ctypes.POINTER(BVH), ctypes.c_int32, _f32, _f32, _f32, _f32,
                                    ctypes.c_int32, ctypes.c_int32, ctypes.c_int32, ctypes.POINTER(Out)]
+        self.lib.trace_batch.restype = ctypes.c_int
+        self.lib.trace_batch.argtypes = [ctypes.c_int32, ctypes.c_void_p, _i32, _f32, _f32, _f32, _f32,
+                                         ctypes.c_int32, ctypes.c_int32, ctypes.c_int32, ctypes.POINTER(Out)]
+        self._packed = None  # (the trees list, its packing): prove asks every variant of one list
 
     def trace(self, bvh, rays, *, k, cull="none", query="closest") -> Answer:
         c = np.ascontiguousarray
@@ -116,3 +126,63 @@ class CTraversal:
         return Answer(t=t, prim=ints["prim"], leaves=leaves, n_leaves=ints["n_leaves"], steps=ints["steps"],
                       restarts=ints["restarts"], max_stack=ints["max_stack"], n_hits=ints["n_hits"],
                       exhausted=exhausted.astype(bool))
+
+    def trace_batch(self, bvhs, rays, *, k, cull="none", query="closest") -> Answer:
+        """Every tree of ``bvhs`` with its rays in one call of ``trace_batch()`` (the
+        protocol's optional batched call): one :class:`properties.Answer` over all the rays."""
+        packed = self._packed
+        if packed is None or packed[0] is not bvhs and [id(b) for b in bvhs] != packed[1]:
+            packed = self._packed = (bvhs, [id(b) for b in bvhs], _pack(bvhs))
+        trees, keep, cap = packed[2]
+        c = np.ascontiguousarray
+        counts = np.array([len(r) for r in rays], np.int32)
+        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        n = int(start[-1])
+        cat = lambda f, shape: c(np.concatenate([getattr(r, f) for r in rays]).reshape(shape),  # noqa: E731
+                                 dtype=np.float32)
+        o, d, t0, t1 = cat("origins", (n, 3)), cat("directions", (n, 3)), cat("tmin", (n,)), cat("tmax", (n,))
+        t = np.empty(n, np.float32)
+        ints = {f: np.zeros(n, np.int32) for f in ("prim", "n_leaves", "steps", "restarts", "max_stack", "n_hits")}
+        leaves = np.full((n, cap), -1, np.int32)
+        exhausted = np.zeros(n, np.int8)
+        out = Out(_ptr(t, _f32), _ptr(ints["prim"], _i32), _ptr(leaves, _i32), cap,
+                  *(_ptr(ints[f], _i32) for f in ("n_leaves", "steps", "restarts", "max_stack", "n_hits")),
+                  _ptr(exhausted, _i8))
+        status = self.lib.trace_batch(len(bvhs), trees.ctypes.data, _ptr(start, _i32), _ptr(o, _f32),
+                                      _ptr(d, _f32), _ptr(t0, _f32), _ptr(t1, _f32),
+                                      -1 if k is None else int(k), self.CULL[cull], self.QUERY[query],
+                                      ctypes.byref(out))
+        del keep  # the packed arrays the pointers point into, alive until here
+        if status != 0:
+            raise ValueError(f"short_stack.c trace_batch() refused tree {status // 16} (status "
+                             f"{status % 16}: width or depth out of range)")
+        return Answer(t=t, prim=ints["prim"], leaves=leaves, n_leaves=ints["n_leaves"], steps=ints["steps"],
+                      restarts=ints["restarts"], max_stack=ints["max_stack"], n_hits=ints["n_hits"],
+                      exhausted=exhausted.astype(bool))
+
+
+# bvh_t as a numpy record, so that an array of them is filled without a Python loop per tree
+_BVH_DTYPE = np.dtype({"names": [f for f, _ in BVH._fields_],
+                       "formats": [np.int32 if t is ctypes.c_int32 else np.uintp for _, t in BVH._fields_],
+                       "offsets": [getattr(BVH, f).offset for f, _ in BVH._fields_],
+                       "itemsize": ctypes.sizeof(BVH)})
+
+
+def _pack(bvhs):
+    """(bvh_t records [T], the packed arrays they point into, the leaf record capacity) of a
+    list of :class:`properties.Arrays`: each field's arrays end to end, tree i's pointers at its
+    own offset."""
+    keep, rec = {}, np.zeros(len(bvhs), _BVH_DTYPE)
+    rec["nodes"] = [b.num_nodes for b in bvhs]
+    rec["width"] = [b.width for b in bvhs]
+    rec["depth"] = [b.depth for b in bvhs]
+    dtypes = {"kind": np.int8, "index": np.int32, "count": np.int32, "lo": np.float32, "hi": np.float32,
+              "tri": np.float32, "prim": np.int32}
+    for f, dt in dtypes.items():
+        parts = [np.asarray(getattr(b, f), dt).reshape(-1) for b in bvhs]
+        flat = keep[f] = np.ascontiguousarray(np.concatenate(parts)) if parts else np.zeros(1, dt)
+        sizes = np.array([p.size for p in parts], np.int64)
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]) if len(parts) else np.zeros(0, np.int64)
+        rec[f] = flat.ctypes.data + offsets.astype(np.uint64) * np.dtype(dt).itemsize
+    cap = 1 + max([0] + [int((b.kind == LEAF).sum()) for b in bvhs])  # each leaf once at most
+    return rec, keep, cap

@@ -3,9 +3,10 @@
  * example of docs/byo-traversal.md: a C++ or CUDA model of the same algorithm plugs in the
  * same way, through properties/c_abi/__init__.py.
  *
- * One entry point, trace(): R(k) for k >= 0, and F for k < 0 (the same loop with a stack
- * that cannot overflow, so it never restarts). Float32 arithmetic of its own: Moller-Trumbore
- * triangles (not watertight), a slab test whose far distance is inflated by 1 + 2 gamma(3),
+ * Two entry points: trace(), R(k) for k >= 0 and F for k < 0 (the same loop with a stack
+ * that cannot overflow, so it never restarts), and trace_batch(), many trees in one call
+ * (the protocol's trace_batch: a loop over trace() on this side). Float32 arithmetic of
+ * its own: Moller-Trumbore triangles (not watertight), a slab test whose far distance is inflated by 1 + 2 gamma(3),
  * and the own-box rule that keeps restarts sound: a triangle hit counts only where the ray is
  * inside the triangle's bounding box, with t clamped into it, so every box holding the
  * triangle is entered up to that t and the cull test never drops the child with the best hit.
@@ -241,5 +242,26 @@ int trace(const bvh_t *b, int32_t n_rays, const float *org, const float *dir, co
         out->exhausted[i] = (int8_t)gave_up;
     }
     free(stack);
+    return 0;
+}
+
+/* Many trees in one call (the protocol's optional trace_batch): tree i is bvh_t trees[i]; its
+ * rays are rays ray_start[i] ... ray_start[i + 1] - 1 of org, dir, tmin, tmax, and its answers
+ * go to the same rows of out (every row's leaves [leaf_cap]). A loop over trace(): what a
+ * renderer or a hardware model would do on its own side of the call, the Python side pays
+ * one call per variant instead of one per tree. Returns 0, or the first tree's failing status
+ * plus 16 times its index. */
+int trace_batch(int32_t n_trees, const bvh_t *trees, const int32_t *ray_start, const float *org,
+                const float *dir, const float *tmin, const float *tmax, int32_t k, int32_t cull,
+                int32_t query, out_t *out) {
+    for (int32_t i = 0; i < n_trees; i++) {
+        long s = ray_start[i];
+        out_t o = {out->t + s, out->prim + s, out->leaves + s * out->leaf_cap, out->leaf_cap,
+                   out->n_leaves + s, out->steps + s, out->restarts + s, out->max_stack + s,
+                   out->n_hits + s, out->exhausted + s};
+        int status = trace(trees + i, ray_start[i + 1] - ray_start[i], org + 3 * s, dir + 3 * s,
+                           tmin + s, tmax + s, k, cull, query, &o);
+        if (status != 0) return status + 16 * i;
+    }
     return 0;
 }

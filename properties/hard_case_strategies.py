@@ -512,3 +512,55 @@ def closed_mesh_case(mesh: CadMeshCase, rays: hc.Rays, *, width: int, k: int):
                 origins=rays.origins.astype(np.float32), directions=rays.directions.astype(np.float32),
                 tmin=rays.tmin.astype(np.float32), tmax=rays.tmax.astype(np.float32),
                 ray_kinds=kinds, bvh=bvh)
+
+
+SQUARE_MAX_CELLS = 8
+
+
+@st.composite
+def square_cases(draw, *, max_cells: Optional[int] = None, max_rays: Optional[int] = None,
+                 widths=None):
+    """A :class:`properties.strategies.Case` of the CTS-style tessellated square
+    (:func:`properties.hard_cases.conformance_square`): ``cells`` x ``cells`` cells (1 ... up to
+    ``max_cells``, default 8) of two triangles each along a random diagonal, vertices at random
+    depths (or all coplanar), and up to ``max_rays`` (default 32) consecutive rays of its set
+    (through pixel centres, some exactly on a diagonal, every interior grid vertex and edge
+    midpoint), each crossing the square exactly once. The BVH as :func:`closed_mesh_case`
+    builds it. Shrinks to one cell, one ray, width 2. The input of
+    :func:`properties.theorems.conformance_square_hits_once`."""
+    from .strategies import stack_sizes
+
+    mc = SQUARE_MAX_CELLS if max_cells is None else max_cells
+    _count_range("max_cells", 1, "max_cells", mc, 1, 64)
+    hi = 32 if max_rays is None else max_rays
+    _count_range("max_rays", 1, "max_rays", hi, 1, 1 << 16)
+    cells = draw(st.integers(1, mc))
+    pixels = draw(st.sampled_from((cells, 2 * cells, 3, 7)))  # multiples of cells: diagonal ties
+    seed, flat = draw(st.integers(0, 2**16)), draw(st.booleans())
+    sq = hc.conformance_square(cells, pixels, seed=seed, flat=flat)
+    n = len(sq.origins)
+    count = draw(st.integers(1, min(hi, n)))
+    first = draw(st.integers(0, n - count))
+    ws = _choices("widths", widths, tuple(range(2, 17)), tuple(range(2, 17)))
+    return square_case(sq, (cells, pixels, seed, flat), slice(first, first + count),
+                       width=draw(st.sampled_from(ws)), k=draw(stack_sizes()))
+
+
+def square_case(sq, params: tuple, rays: slice, *, width: int, k: int):
+    """The :class:`properties.strategies.Case` of :func:`square_cases` for given parts."""
+    import trail
+    from trail.topology import from_topology, to_topology
+
+    from .strategies import Case
+
+    tree, tri = to_topology(trail.build(sq.vertices, sq.faces, width=width))
+    bvh = from_topology(tree, tri, width=width)
+    kinds = tuple(f"{hc.SQUARE_RAYS[x]}/square" + ("/diagonal" if on else "")
+                  for x, on in zip(sq.kind[rays], sq.on_diagonal[rays]))
+    n = len(kinds)
+    cells, pixels, seed, flat = params
+    return Case(width=width, k=k, tree=tree, triangles=np.asarray(tri, np.float32), slack=0.0,
+                shape=f"square/{cells}x{cells}",
+                geometry=f"square(cells={cells}, pixels={pixels}, seed={seed}, flat={flat}) rays {rays.start}...{rays.stop - 1}",
+                origins=sq.origins[rays].astype(np.float32), directions=sq.directions[rays].astype(np.float32),
+                tmin=np.zeros(n, np.float32), tmax=np.full(n, np.inf, np.float32), ray_kinds=kinds, bvh=bvh)

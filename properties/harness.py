@@ -167,11 +167,16 @@ class Trail:
     queries = visit.QUERIES
     compare = "bitwise"
     t_tolerance = 0.0
-    watertight = True  # every ray from inside a closed mesh hits (the hard-case theorem checks it)
+    # what the intersector promises (properties.protocol.intersector_of): the watertight test
+    # with its tie rule at shared edges and vertices is watertight and counts each crossing of
+    # a closed surface once; Moller-Trumbore is neither
+    watertight = True
+    exactly_once = True
+    t_ties = "smaller-prim"
 
     def __init__(self, intersector: str = "watertight"):
         self.intersector = intersector
-        self.watertight = intersector == "watertight"
+        self.watertight = self.exactly_once = intersector == "watertight"
 
     def __repr__(self):
         return f"Trail(intersector={self.intersector!r})"

@@ -16,7 +16,8 @@ a budget below one example is a usage error (exit 2).
 ``--impl MODULE:NAME`` checks another implementation of :class:`properties.Traversal`
 (default: trail's own kernels); its repro files record it, and ``trail replay`` runs them
 against it. A theorem that takes no ``impl`` argument is reported as not stated for it (not
-run, and not a failure).
+run, and not a failure), and so is one stated for a promise of the intersector (watertight,
+exactly once: :func:`properties.protocol.intersector_of`) the implementation does not declare.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ ALL = {**{n: (f, "tree") for n, f in T.THEOREMS.items()},
        **{n: (f, "tree") for n, f in D.THEOREMS.items()},
        **{n: (f, "mesh") for n, f in T.MESH_THEOREMS.items()},
        **{n: (f, "hard") for n, f in T.HARD_THEOREMS.items()},
-       **{n: (f, "closed") for n, f in T.CLOSED_MESH_THEOREMS.items()}}
+       **{n: (f, "closed") for n, f in T.CLOSED_MESH_THEOREMS.items()},
+       **{n: (f, "square") for n, f in T.SQUARE_THEOREMS.items()}}
 
 
 @dataclasses.dataclass
@@ -82,6 +84,37 @@ def takes_impl(fn) -> bool:
     return "impl" in inspect.signature(fn).parameters
 
 
+def one_ray(theorem, case, details, most: int = 64):
+    """The smallest failure of a mesh case: Hypothesis keeps the smallest mesh it reaches, but
+    a case's rays come from one draw, so it rarely gets down to one ray. This tries each ray of
+    ``case`` alone (the first ``most``) and returns (the one-ray case, its message) for the
+    first that still fails, else ``(case, details)``."""
+    import dataclasses
+
+    n = len(case.origins)
+    if n <= 1:
+        return case, details
+    for i in range(min(n, most)):
+        one = dataclasses.replace(case, origins=case.origins[i:i + 1], directions=case.directions[i:i + 1],
+                                  tmin=case.tmin[i:i + 1], tmax=case.tmax[i:i + 1],
+                                  ray_kinds=tuple(case.ray_kinds[i:i + 1]))
+        try:
+            theorem(one)
+        except AssertionError as e:
+            return one, str(e)
+        except Exception:  # a harness error on the reduced case: keep the case Hypothesis gave
+            return case, details
+    return case, details
+
+
+def not_declared(fn, impl) -> tuple:
+    """The promises of :data:`properties.protocol.INTERSECTOR` that theorem ``fn`` is stated
+    for (its ``promises``: "watertight", "exactly_once") and ``impl`` does not declare."""
+    from . import protocol
+
+    return tuple(p for p in getattr(fn, "promises", ()) if not protocol.declares(impl, p))
+
+
 def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch: int = 25,
                 start_seed: int = 0, out=None, repro_dir=None, impl=None, position: str = "",
                 run_status=None) -> Tally:
@@ -102,6 +135,12 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
             out.write(f"{name:32s} not stated for other implementations (no impl argument): not run\n")
             tally.stated = False
             return tally
+        missing = not_declared(fn, impl)
+        if missing:
+            out.write(f"{name:32s} not stated for {type(impl).__name__}: it does not declare "
+                      f"{' and '.join(p + '=True' for p in missing)}: not run\n")
+            tally.stated = False
+            return tally
         theorem = fn
         fn = lambda case: theorem(case, impl=impl)  # noqa: E731
     if kind == "hard":
@@ -112,9 +151,13 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
         from . import hard_case_strategies as H
 
         strategy = H.closed_mesh_cases()
+    elif kind == "square":
+        from . import hard_case_strategies as H
+
+        strategy = H.square_cases()
     else:
         strategy = S.cases() if kind == "tree" else S.mesh_cases()
-    regression = corpus_cases(name) if kind in ("tree", "closed") else []
+    regression = corpus_cases(name) if kind in ("tree", "closed", "square") else []
     t0 = time.time()
     failing = {}
     from .progress import Bar
@@ -168,6 +211,8 @@ def run_theorem(name: str, *, examples: int | None, seconds: float | None, batch
         except Exception as e:  # AssertionError: the theorem; anything else: the harness itself
             details = str(e) if isinstance(e, AssertionError) else traceback.format_exc()
             case = failing.get("case")
+            if case is not None and kind in ("closed", "square") and isinstance(e, AssertionError):
+                case, details = one_ray(fn, case, details)
             path = None
             if repro_dir is not None:
                 path = _save_repro(case, name, details, repro_dir, impl=impl, seed=start_seed) \

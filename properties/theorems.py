@@ -511,7 +511,7 @@ def hard_cases_bit_identical(case, *, intersector: str = "watertight", impl=None
 
     For an implementation: its own R(k) (the drawn variant if it declares it, else "none"),
     F and F+cull (if declared), bit for bit on what it reports; the inside rays must hit only
-    if it declares ``watertight = True``.
+    if it declares ``watertight = True`` (:func:`properties.protocol.intersector_of`).
 
     Preconditions: the mesh is closed and each inside ray starts at a point of winding number
     1 (what :func:`properties.hard_cases.inside_rays` guarantees); nothing for the bit identity."""
@@ -531,7 +531,7 @@ def hard_cases_bit_identical(case, *, intersector: str = "watertight", impl=None
         got = _trace(case, impl, k=case.k, cull=cull)
         full = _trace(case, impl)
         fcull = _trace(case, impl, cull="distance") if "distance" in protocol.culls_of(impl) else full
-        watertight = bool(getattr(impl, "watertight", False))
+        watertight = protocol.declares(impl, "watertight")
     kinds = [hc.KINDS[k] for k in r.kind]
     for other, name in ((full, "F"), (fcull, "F+cull")):
         for f, differ in P.hit_fields_differ(P.runs_of(got), P.runs_of(other), bits=True).items():
@@ -558,7 +558,7 @@ triangle's hit counts before or after the origin is not decided by the inside te
 the surface and invalid ones."""
 
 
-def hard_cases_all_hits_parity(case, *, intersector: str = "watertight"):
+def hard_cases_all_hits_parity(case, *, intersector: str = "watertight", impl=None):
     """Exactly once (issue 23) on the hard cases: on a closed embedded mesh in a hard placement
     (offset 1e5, scale 1e-6 or 1e6, float32 vertices), every ray of :data:`PARITY_KINDS` whose
     origin is off the surface (see :func:`all_hits_parity`: the winding number within 1e-6 of an
@@ -569,7 +569,10 @@ def hard_cases_all_hits_parity(case, *, intersector: str = "watertight"):
     at silhouette vertices and edges too (where the count is even).
 
     Preconditions: those stated; not judged for other rays. ``intersector`` "moller-trumbore"
-    (not exactly once) lets the property show that it can fail."""
+    (not exactly once) lets the property show that it can fail.
+
+    For an implementation: stated for one that declares ``exactly_once = True`` (and so the
+    "all" query); its all-hits F and R(k), judged where it reports ``n_hits``."""
     from . import hard_cases as hc
 
     r = case.rays
@@ -580,6 +583,12 @@ def hard_cases_all_hits_parity(case, *, intersector: str = "watertight"):
     judged &= np.isin(np.asarray(kinds), PARITY_KINDS)
     if not judged.any():
         return {"judged": 0}
+    if impl is not None:
+        counts = _own_counts(case, impl)
+        if counts is None:
+            return {"judged": 0, "skipped": "n_hits not reported"}
+        _assert_parity(counts, judged, w, case.mesh, case.describe, kinds)
+        return {"judged": int(judged.sum())}
     o, d = r.origins.astype(np.float32), r.directions.astype(np.float32)
     args = dict(padded=case.padded, width=case.width, tmin=r.tmin.astype(np.float32),
                 tmax=r.tmax.astype(np.float32), query="all", intersector=intersector)
@@ -589,6 +598,30 @@ def hard_cases_all_hits_parity(case, *, intersector: str = "watertight"):
     _assert_parity(counts, judged, w, case.mesh, case.describe, kinds)
     return {"judged": int(judged.sum())}
 
+
+def _own_counts(case, impl):
+    """An implementation's all-hits counts, {"all-hits F": [R], "all-hits R(k)": [R]}, or
+    None where it does not report ``n_hits``."""
+    counts = {}
+    for name, k in (("F", None), (f"R({case.k})", case.k)):
+        r = _trace(case, impl, k=k, query="all")
+        if r.n_hits is None:
+            return None
+        counts[_name(impl, k, query="all")] = np.asarray(r.n_hits)
+    return counts
+
+
+def _promises(*names):
+    """Mark a theorem as stated only for implementations that declare ``names`` (of
+    :data:`properties.protocol.INTERSECTOR`): ``trail check --impl`` reports it as not stated
+    for the others (:func:`properties.runner.run_theorem`)."""
+    def mark(fn):
+        fn.promises = tuple(names)
+        return fn
+    return mark
+
+
+_promises("exactly_once")(hard_cases_all_hits_parity)
 
 HARD_THEOREMS = {"hard_cases_bit_identical": hard_cases_bit_identical,
                  "hard_cases_all_hits_parity": hard_cases_all_hits_parity}
@@ -637,8 +670,9 @@ def _off_surface_rays(mesh, origins, directions, tmin, tmax, *, margin: float, i
     return judged, w
 
 
+@_promises("watertight")
 def rays_from_inside_hit(case: Case, *, margin: float = INSIDE_MARGIN,
-                         intersector: str = "watertight"):
+                         intersector: str = "watertight", impl=None):
     """Watertightness (issue 14). Every ray whose origin is strictly inside a closed mesh hits,
     at every placement: R(k) for every culling variant, F, F+cull and the brute force all return
     a hit (prim >= 0, finite t >= tmin), whatever the mesh's T-junctions (closed by exactly
@@ -659,15 +693,16 @@ def rays_from_inside_hit(case: Case, *, margin: float = INSIDE_MARGIN,
     - a valid ray (finite, non-zero direction) with tmin <= 0 and tmax = +inf.
 
     ``intersector`` "moller-trumbore" (not watertight) lets the property show that it can fail.
+
+    For an implementation: stated for one that declares ``watertight = True``
+    (:mod:`properties.protocol`); its F, F+cull (if declared) and R(k) for every culling
+    variant it declares must hit every judged ray.
     """
     judged, w = _off_surface_rays(_closed_mesh(case.triangles), case.origins, case.directions,
                                   case.tmin, case.tmax, margin=margin, inside=True)
     if not judged.any():
         return {"judged": 0}
-    runs = [("brute force", "brute", {}), ("F", "full", {}), ("F+cull", "full", dict(cull="distance"))]
-    runs += [(f"R({case.k}, cull={c})", "restart", dict(k=case.k, cull=c)) for c in CULLS]
-    for name, algorithm, kw in runs:
-        r = _run(case, algorithm, intersector=intersector, **kw)
+    for name, r in _closest_runs(case, impl, intersector):
         missed = np.flatnonzero(judged & ~((r.prim >= 0) & np.isfinite(r.t)))
         if missed.size:
             i = int(missed[0])
@@ -696,7 +731,9 @@ def _assert_parity(counts, judged, w, where, describe, kinds):
                 f"\n{describe()}")
 
 
-def all_hits_parity(case: Case, *, margin: float = INSIDE_MARGIN, intersector: str = "watertight"):
+@_promises("exactly_once")
+def all_hits_parity(case: Case, *, margin: float = INSIDE_MARGIN, intersector: str = "watertight",
+                    impl=None):
     """Exactly once (issue 23), on closed meshes. The all-hits count over [0, inf) of every
     judged ray (F and R(k), the watertight test) has the parity of the number of times the ray
     crosses the surface: odd from inside, even from outside (the winding number's parity),
@@ -717,19 +754,89 @@ def all_hits_parity(case: Case, *, margin: float = INSIDE_MARGIN, intersector: s
     :func:`trail.intersect.edges_exact`'s exact range (the placements of
     :data:`properties.hard_cases.PLACEMENTS` are inside it).
 
-    ``intersector`` "moller-trumbore" (not exactly once) lets the property show that it can fail."""
+    ``intersector`` "moller-trumbore" (not exactly once) lets the property show that it can fail.
+
+    For an implementation: stated for one that declares ``exactly_once = True`` (and so the
+    "all" query); its all-hits F and R(k), judged where it reports ``n_hits``."""
     judged, w = _off_surface_rays(_closed_mesh(case.triangles), case.origins, case.directions,
                                   case.tmin, case.tmax, margin=margin, inside=False)
     if not judged.any():
         return {"judged": 0}
+    if impl is not None:
+        counts = _own_counts(case, impl)
+        if counts is None:
+            return {"judged": 0, "skipped": "n_hits not reported"}
+        _assert_parity(counts, judged, w, case.geometry, case.describe, case.ray_kinds)
+        return {"judged": int(judged.sum())}
     counts = {f"all-hits {name}": _run(case, algorithm, query="all", intersector=intersector, **kw).n_hits
               for name, algorithm, kw in (("F", "full", {}), (f"R({case.k})", "restart", dict(k=case.k)))}
     _assert_parity(counts, judged, w, case.geometry, case.describe, case.ray_kinds)
     return {"judged": int(judged.sum())}
 
 
+def _closest_runs(case, impl, intersector):
+    """(name, result) of every closest-hit traversal the watertight theorems run: trail's own
+    (``impl`` None: brute force, F, F+cull, R(k) for every cull, with ``intersector``), or an
+    implementation's F, F+cull and R(k) for the culls it declares."""
+    if impl is None:
+        runs = [("brute force", "brute", {}), ("F", "full", {}), ("F+cull", "full", dict(cull="distance"))]
+        runs += [(f"R({case.k}, cull={c})", "restart", dict(k=case.k, cull=c)) for c in CULLS]
+        for name, algorithm, kw in runs:
+            yield name, _run(case, algorithm, intersector=intersector, **kw)
+        return
+    culls = _culls(impl)
+    yield _name(impl), _trace(case, impl)
+    if "distance" in culls:
+        yield _name(impl, cull="distance"), _trace(case, impl, cull="distance")
+    for c in culls:
+        yield _name(impl, case.k, c), _trace(case, impl, k=case.k, cull=c)
+
+
+@_promises("watertight")
+def conformance_square_hits_once(case: Case, *, intersector: str = "watertight", impl=None):
+    """The CTS-style tessellated square (:func:`properties.hard_case_strategies.square_cases`,
+    after the Vulkan CTS watertightness tests): ``cells`` x ``cells`` cells of two triangles, the
+    diagonal drawn at random per cell, vertices at random depths or all coplanar; rays along +z
+    through pixel centres (many exactly on a diagonal), every interior grid vertex and edge
+    midpoint. Every ray crosses the square exactly once, so: every closest-hit traversal (brute
+    force, F, F+cull, R(k) for every cull) hits it (watertight), and the all-hits count of F and
+    R(k) is exactly 1 (exactly once: a diagonal or a vertex is not counted twice).
+
+    For an implementation: stated for one that declares ``watertight = True`` (the closest
+    hits); the counts are judged where it declares ``exactly_once = True`` and reports
+    ``n_hits``. Preconditions: none (every ray of the square is judged)."""
+    n = len(case.origins)
+    for name, r in _closest_runs(case, impl, intersector):
+        missed = np.flatnonzero(~((r.prim >= 0) & np.isfinite(r.t)))
+        if missed.size:
+            i = int(missed[0])
+            raise AssertionError(
+                f"{name} misses ray {i} ({case.ray_kinds[i]}) through the tessellated square "
+                f"({missed.size} of {n} rays missed): origin {[float(x).hex() for x in case.origins[i]]} "
+                f"direction {[float(x).hex() for x in case.directions[i]]}\n{case.describe()}")
+    if impl is None:
+        counts = {f"all-hits {name}": _run(case, algorithm, query="all", intersector=intersector, **kw).n_hits
+                  for name, algorithm, kw in (("F", "full", {}), (f"R({case.k})", "restart", dict(k=case.k)))}
+    elif protocol.declares(impl, "exactly_once"):
+        counts = _own_counts(case, impl) or {}
+    else:
+        counts = {}
+    for name, c in counts.items():
+        bad = np.flatnonzero(np.asarray(c) != 1)
+        if bad.size:
+            i = int(bad[0])
+            raise AssertionError(
+                f"{name} counts {int(c[i])} hits on ray {i} ({case.ray_kinds[i]}) through the "
+                f"tessellated square, which it crosses once ({bad.size} of {n} rays): origin "
+                f"{[float(x).hex() for x in case.origins[i]]}\n{case.describe()}")
+    return {"judged": n}
+
+
 CLOSED_MESH_THEOREMS = {"rays_from_inside_hit": rays_from_inside_hit, "all_hits_parity": all_hits_parity}
 """Theorems on closed meshes (cases: :func:`properties.hard_case_strategies.closed_mesh_cases`)."""
 
-REPLAYABLE = {**THEOREMS, **CLOSED_MESH_THEOREMS}
+SQUARE_THEOREMS = {"conformance_square_hits_once": conformance_square_hits_once}
+"""Theorems on the tessellated square (cases: :func:`properties.hard_case_strategies.square_cases`)."""
+
+REPLAYABLE = {**THEOREMS, **CLOSED_MESH_THEOREMS, **SQUARE_THEOREMS}
 """Every theorem of a :class:`properties.strategies.Case`: what a repro file may name."""

@@ -159,7 +159,7 @@ reference_without_the_fix = ReferenceWithoutTheFix()
 import pathlib  # noqa: E402
 import tempfile  # noqa: E402
 
-from properties import c_abi  # noqa: E402
+from properties import c_abi, harness  # noqa: E402
 
 C_FIX = "int first = (c == last && deeper) ? m - 1 : c;"
 C_FLAW = "int first = (c == last) ? m - 1 : c;  /* every N-1 read as in progress */"
@@ -182,6 +182,27 @@ class CTraversalWithoutTheFix(c_abi.CTraversal):
     def __init__(self):
         folder = tempfile.mkdtemp(prefix="trail-c-abi-mutant-")
         super().__init__(c_abi.build(folder, source=c_source_without_the_fix(folder)))
+
+
+# ---------------------------------------------------------------- an intersector that over-promises
+
+class CDeclaredWatertight(c_abi.CTraversal):
+    """The C-ABI example (Moller-Trumbore) declaring itself watertight and exactly once:
+    ``mutants:CDeclaredWatertight``. The theorems stated for those promises
+    (rays_from_inside_hit, all_hits_parity, hard_cases_all_hits_parity,
+    conformance_square_hits_once) must find a ray that slips through or is counted twice."""
+
+    watertight = True
+    exactly_once = True
+
+
+class TrailMollerTrumboreDeclaredWatertight(harness.Trail):
+    """Trail's own kernels with the Moller-Trumbore test, declaring the watertight test's
+    promises anyway: ``mutants:TrailMollerTrumboreDeclaredWatertight``."""
+
+    def __init__(self):
+        super().__init__("moller-trumbore")
+        self.watertight = self.exactly_once = True
 
 
 # ---------------------------------------------------------------- a fault in the derivative rule

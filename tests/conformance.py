@@ -6,9 +6,13 @@ ALGORITHM.md's single-sentinel flaw planted (tests/mutants.py). tests/test_confo
 (repro files record that name).
 
 A row says, per factor, whether the implementation has it: the culling variants "distance"
-and "parent" beside "none", the queries "any" and "all" beside "closest", and each optional
-field of :class:`properties.Answer` (:data:`properties.reported.OPTIONAL`). Row 0 has none of
-them: culls ("none",), queries ("closest",), only t, prim and leaves reported.
+and "parent" beside "none", the queries "any" and "all" beside "closest", each optional field
+of :class:`properties.Answer` (:data:`properties.reported.OPTIONAL`), the optional batched
+call ``trace_batch`` (the C example's own, or for the reference a loop over its ``trace``:
+what a pure-Python implementation would write) and, for the reference (float64, watertight),
+the declaration ``watertight = True``. Row 0 has none of them: culls ("none",), queries
+("closest",), only t, prim and leaves reported, no trace_batch, nothing declared of the
+intersector.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import dataclasses
 import functools
 import itertools
 import math
+
+import numpy as np
 
 from properties import c_abi, protocol, reference
 from properties.reported import OPTIONAL
@@ -43,9 +49,13 @@ class Narrowed:
     reporting only the optional fields ``reports``: a real implementation of the protocol, its
     answers those of the inner one with the other fields left out (None)."""
 
-    def __init__(self, inner, *, culls, queries, reports):
+    def __init__(self, inner, *, culls, queries, reports, batch=False, watertight=False):
         self._make, self._inner = inner, None
         self.culls, self.queries, self.reports = tuple(culls), tuple(queries), tuple(reports)
+        self.watertight = bool(watertight)  # the reference's test is; the C example's is not
+        self.batch = bool(batch)
+        if batch:
+            self.trace_batch = self._trace_batch
 
     @property
     def inner(self):
@@ -55,10 +65,26 @@ class Narrowed:
 
     compare = property(lambda self: self.inner.compare)
     t_tolerance = property(lambda self: self.inner.t_tolerance)
-    watertight = property(lambda self: self.inner.watertight)
 
     def __repr__(self):
-        return f"Narrowed(culls={self.culls}, queries={self.queries}, reports={self.reports})"
+        return (f"Narrowed(culls={self.culls}, queries={self.queries}, reports={self.reports}, "
+                f"batch={self.batch}, watertight={self.watertight})")
+
+    def _trace_batch(self, bvhs, rays, *, k, cull, query):
+        """The batched call: the inner implementation's own where it has one, else a loop over
+        its ``trace`` concatenated (leaves as R lists)."""
+        if cull not in self.culls or query not in self.queries:
+            raise ValueError(f"cull={cull!r}, query={query!r}: not declared by {self!r}")
+        inner = self.inner
+        if hasattr(inner, "trace_batch"):
+            answer = inner.trace_batch(bvhs, rays, k=k, cull=cull, query=query)
+        else:
+            parts = [inner.trace(b, r, k=k, cull=cull, query=query) for b, r in zip(bvhs, rays)]
+            fields = {f: None if any(getattr(a, f) is None for a in parts)
+                      else np.concatenate([np.asarray(getattr(a, f)) for a in parts])
+                      for f in ("t", "prim") + OPTIONAL}
+            answer = protocol.Answer(leaves=[list(x) for a in parts for x in a.leaves], **fields)
+        return dataclasses.replace(answer, **{f: None for f in OPTIONAL if f not in self.reports})
 
     def trace(self, bvh, rays, *, k, cull, query):
         if cull not in self.culls or query not in self.queries:  # the harness never asks
@@ -72,11 +98,12 @@ def narrowed(inner, factors, row) -> Narrowed:
     has = dict(zip(factors, row))
     return Narrowed(inner, culls=("none",) + tuple(c for c in ("distance", "parent") if has.get(c)),
                     queries=("closest",) + tuple(q for q in ("any", "all") if has.get(q)),
-                    reports=tuple(f for f in OPTIONAL if has[f]))
+                    reports=tuple(f for f in OPTIONAL if has[f]), batch=has.get("trace_batch", False),
+                    watertight=has.get("watertight", False))
 
 
-REFERENCE_FACTORS = ("distance", "parent", "any", "all") + OPTIONAL
-C_FACTORS = ("distance", "any", "all") + OPTIONAL  # the C example has no parent variant
+REFERENCE_FACTORS = ("distance", "parent", "any", "all") + OPTIONAL + ("trace_batch", "watertight")
+C_FACTORS = ("distance", "any", "all") + OPTIONAL + ("trace_batch",)  # no parent variant, not watertight
 REFERENCE_ROWS = covering_array(len(REFERENCE_FACTORS))
 C_ROWS = covering_array(len(C_FACTORS))
 

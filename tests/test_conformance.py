@@ -2,7 +2,9 @@
 culling variants (holding "none") and of the queries (holding "closest"), and reports any
 subset of the optional fields, passes `trail check` and `trail prove`; the same implementation
 with ALGORITHM.md's single-sentinel flaw planted fails both, and the prover's counterexample is
-the smallest one, [leaf1 [- miss]] with R(0). A matrix, not an example: one adapter per row of
+the smallest one, [leaf1 [- miss]] with R(0). The matrix also covers the optional batched
+call (trace_batch present or not) and the intersector's declaration (watertight or not: the
+square's theorem stated or reported as not stated). A matrix, not an example: one adapter per row of
 a covering array (every pair of choices in some row), over the reference and over the C-ABI
 example (tests/conformance.py); the rule that decides what is judged without a field is
 properties/reported.py's, shared by the sampled theorems and the prover."""
@@ -44,7 +46,7 @@ def test_the_rows_cover_every_pair():
         for a, b in itertools.combinations(range(len(factors)), 2):
             assert {(r[a], r[b]) for r in rows} == {(False, False), (False, True), (True, False), (True, True)}, \
                 (factors[a], factors[b])
-    assert len(C.REFERENCE_ROWS) == 7 and len(C.C_ROWS) == 6
+    assert len(C.REFERENCE_ROWS) == 7 and len(C.C_ROWS) == 7
 
 
 def _through(bounds) -> dict:
@@ -92,6 +94,16 @@ def _conforms(name, tmp_path, capsys):
         assert judged == {**{t: n for t in E.THEOREMS}, "fixed_interval": n * fixed,
                           "no_restart": judged["no_restart"]}, out
         assert 0 < judged["no_restart"] <= n, out  # where k >= F's stack use: some, not all
+
+    # the intersector's declaration: the square (every ray crosses it once) is stated for an
+    # implementation declaring watertight, and reported as not stated for the others
+    rc, out = _check(f"conformance:{name}", tmp_path, capsys, "--examples", "2",
+                     "--property", "conformance_square_hits_once", "--property", "all_hits_parity")
+    assert rc == 0 and "all_hits_parity" in out and "does not declare exactly_once=True" in out, out
+    if impl.watertight:
+        assert re.search(r"conformance_square_hits_once +\d+ ex", out) and "2 examples, 0 failures" in out, out
+    else:
+        assert "does not declare watertight=True: not run" in out, out
 
     faulty = f"conformance:faulty_{name}"
     rc, out = _prove(faulty, LIMIT, tmp_path, capsys)
@@ -165,3 +177,29 @@ def test_the_pytest_entry_point_runs_the_corpus_first():
         theorem_tests("conformance:faulty_reference_0", examples=1, theorems=[name])(name)
     with pytest.raises(ValueError, match="examples=0: a theorem needs at least 1 example"):
         theorem_tests("conformance:reference_0", examples=0)
+
+
+def test_prove_calls_trace_batch_once_per_variant_not_per_tree():
+    """A row with trace_batch: trail prove hands it every tree of a batch (of one width) in one
+    call per (k, cull, query); ``trace`` is never called."""
+    row = next(i for i, r in enumerate(C.REFERENCE_ROWS) if dict(zip(C.REFERENCE_FACTORS, r))["trace_batch"])
+    impl = C.narrowed(lambda: C.reference.traversal, C.REFERENCE_FACTORS, C.REFERENCE_ROWS[row])
+    calls, trees = [], []
+    inner = impl.trace_batch
+
+    def spy(bvhs, rays, **kw):
+        calls.append(kw)
+        trees.append(len(bvhs))
+        return inner(bvhs, rays, **kw)
+
+    impl.trace_batch = spy
+    single = []
+    impl.trace = lambda *a, **kw: single.append(kw)  # never asked: run() prefers trace_batch
+    tiny = E.BOUNDS["tiny"]
+    table, found = E.prove(tiny, traversal=E.ProtocolTraversal(impl), limit=LIMIT)
+    assert found == [] and table.configurations >= LIMIT
+    variants = sum(1 for c in impl.culls for q in impl.queries) * len(tiny.ks) + \
+        sum(1 for c in impl.culls if c != "parent" for q in impl.queries)
+    widths = {len(s) for s in E.shapes(tiny)} & {2, 3}
+    assert len(calls) <= variants * len(widths) * len(E.plan(tiny, limit=LIMIT)), len(calls)
+    assert sum(trees) == table.configurations * variants and max(trees) > 100 and not single

@@ -226,6 +226,19 @@ WHEN_MISSING = {
     "hard_cases_bit_identical": (
         ("u, v", "t and prim are compared bit for bit; u and v only where both report them"),
     ),
+    "hard_cases_all_hits_parity": (
+        ("n_hits", "nothing is judged (the count is the claim); stated only for exactly_once"),
+    ),
+    "rays_from_inside_hit": (
+        ("any", "nothing changes: it reads only t and prim; stated only for watertight"),
+    ),
+    "all_hits_parity": (
+        ("n_hits", "nothing is judged (the count is the claim); stated only for exactly_once"),
+    ),
+    "conformance_square_hits_once": (
+        ("n_hits", "every ray must still hit (watertight); the count of exactly 1 is judged only "
+                   "where exactly_once is declared and n_hits reported"),
+    ),
 }
 """Per theorem stated for any implementation (every one of :mod:`properties.theorems` that
 takes ``impl``; ``trail prove`` checks the first five, :data:`properties.exhaustive.REPLAYS`):

@@ -35,6 +35,13 @@ BAD_IMPLS = [
     ("unknown-compare", _Impl(compare="roughly"), "compare='roughly' is not one of"),
     ("prim-without-tolerance", _Impl(compare="prim"), "needs t_tolerance > 0"),
     ("negative-tolerance", _Impl(t_tolerance=-1.0), "t_tolerance=-1.0 must be"),
+    ("watertight-not-a-bool", _Impl(watertight="yes"), "watertight='yes' must be True or False"),
+    ("exactly-once-without-watertight", _Impl(exactly_once=True, queries=("closest", "all")),
+     "exactly_once=True needs watertight=True"),
+    ("exactly-once-without-all", _Impl(watertight=True, exactly_once=True), "needs the 'all' query"),
+    ("unknown-tie-rule", _Impl(t_ties="nearest"), "t_ties='nearest' is not one of"),
+    ("any-tie-bitwise", _Impl(t_ties="any"), "t_ties='any' with compare='bitwise'"),
+    ("trace-batch-not-callable", _Impl(trace_batch=3), "trace_batch is not callable"),
 ]
 
 
@@ -197,3 +204,54 @@ def test_repro_records_the_implementation_and_replays_against_it(tmp_path, capsy
     assert replay_cli.run_from_args(replay_cli.add_arguments(__import__("argparse").ArgumentParser())
                                     .parse_args([str(path)])) == 0
     assert "1 passed, 0 failed" in capsys.readouterr().out
+
+
+def test_the_intersector_declaration_and_its_defaults():
+    assert protocol.intersector_of(_Impl()) == {"watertight": False, "exactly_once": False,
+                                                "t_ties": "smaller-prim"}
+    assert protocol.intersector_of(harness.TRAIL) == {"watertight": True, "exactly_once": True,
+                                                      "t_ties": "smaller-prim"}
+    assert protocol.intersector_of(harness.Trail("moller-trumbore"))["watertight"] is False
+    assert protocol.declares(REF, "watertight") and not protocol.declares(REF, "exactly_once")
+    ok = _Impl(watertight=True, exactly_once=True, queries=("closest", "all"), compare="prim",
+               t_tolerance=1e-5, t_ties="any")
+    assert protocol.validate(ok) is ok
+
+
+def test_run_batch_is_the_loop_over_trace_and_run_prefers_trace_batch():
+    """run_batch without trace_batch: one run per tree, concatenated; with it, one call; and
+    run() (what trail check and fuzz call) goes through trace_batch when there is one."""
+    from trail.topology import from_topology
+
+    tris = np.array([[[0, 0, 1], [1, 0, 1], [0, 1, 1]], [[0, 0, 2], [1, 0, 2], [0, 1, 2]]], np.float32)
+    a = protocol.Arrays.from_bvh(from_topology([(1,), (0,)], tris, width=2))
+    b = protocol.Arrays.from_bvh(from_topology([(0,), (1,)], tris, width=2))
+    r1 = protocol.Rays(np.float32([[0.2, 0.2, 0]]), np.float32([[0, 0, 1]]), np.zeros(1, np.float32),
+                       np.full(1, np.inf, np.float32))
+    r2 = protocol.Rays(np.float32([[0.2, 0.2, 0], [5, 5, 0]]), np.float32([[0, 0, 1], [0, 0, 1]]),
+                       np.zeros(2, np.float32), np.full(2, np.inf, np.float32))
+    got = protocol.run_batch(REF, [a, b], [r1, r2], k=0)
+    one = [protocol.run(REF, a, r1, k=0), protocol.run(REF, b, r2, k=0)]
+    assert got.prim.tolist() == [0, 0, -1] and got.t.tolist() == [1.0, 1.0, np.inf]
+    assert got.n_leaves.tolist() == one[0].n_leaves.tolist() + one[1].n_leaves.tolist()
+    assert got.leaves[0, :got.n_leaves[0]].tolist() == one[0].leaves[0, :one[0].n_leaves[0]].tolist()
+
+    calls = []
+
+    class Batched(type(REF)):
+        def trace(self, *a, **kw):  # pragma: no cover - run() must not call it
+            raise AssertionError("trace called although trace_batch exists")
+
+        def trace_batch(self, bvhs, rays, **kw):
+            calls.append(len(bvhs))
+            parts = [type(REF).trace(self, x, r, **kw) for x, r in zip(bvhs, rays)]
+            return protocol.Answer(t=np.concatenate([p.t for p in parts]),
+                                   prim=np.concatenate([p.prim for p in parts]),
+                                   leaves=[s for p in parts for s in p.leaves])
+
+    impl = Batched()
+    assert protocol.run(impl, a, r1, k=0).prim.tolist() == [0] and calls == [1]
+    assert protocol.run_batch(impl, [a, b], [r1, r2], k=None).prim.tolist() == [0, 0, -1] and calls == [1, 2]
+    with pytest.raises(ValueError, match="returned list"):
+        impl.trace_batch = lambda *x, **kw: []
+        protocol.run_batch(impl, [a], [r1], k=0)

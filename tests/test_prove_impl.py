@@ -141,3 +141,30 @@ def test_the_limit_ends_the_run_at_the_shape_that_reaches_it():
     assert found == [] and table.configurations == 21  # [- leaf1] (3 configurations) ends at 21
     with pytest.raises(ValueError, match="limit=0 must be >= 1"):
         E.prove(TINY, traversal=E.ProtocolTraversal(reference.traversal), limit=0)
+
+
+def test_t_ties_any_accepts_either_primitive_at_a_tie():
+    """The intersector's tie rule: with t_ties="smaller-prim" (the default) a configuration
+    whose two leaves are hit at one t must answer the smaller prim; with "any" the larger one
+    is accepted too, and a primitive hit farther away never is."""
+    bucket = E.bucket_of(TINY)
+    shape = (1, 1)  # [leaf1 leaf1]: two triangles, hit at values 0 or 1 each
+    geo = E.geometries(E.layout(shape).skeleton, TINY.values, TINY.prim_orders)
+    batch = E.realise(shape, geo, TINY.values, bucket)
+    res = E.ProtocolTraversal(reference.traversal)(batch, bucket, TINY.ks)
+    tie = (geo.hits[:, 0] == geo.hits[:, 1]) & (geo.hits[:, 0] < TINY.values)
+    farther = (geo.hits[:, 0] != geo.hits[:, 1]) & (geo.hits.max(axis=1) < TINY.values)
+    assert tie.any() and farther.any()
+    other = np.where(batch.expect_prim == 0, 1, 0).astype(np.int32)  # the other triangle's prim
+    def swap(runs):  # the implementation answering the other triangle, in every traversal
+        sel = (tie | farther).reshape((-1,) + (1,) * (runs.prim.ndim - 1))
+        o = other.reshape(sel.shape)
+        return runs._replace(prim=np.where(sel & (runs.prim >= 0), o, runs.prim))
+
+    swapped = E.Results(swap(res.brute), swap(res.full), swap(res.restart))
+
+    def failing(t_ties):
+        return E.check(swapped, batch, TINY.ks, t_tolerance=1e-5, t_ties=t_ties)["closest_hit"].any(axis=(1, 2, 3))
+
+    assert (failing("smaller-prim") == (tie | farther)).all()
+    assert (failing("any") == farther).all()

@@ -9,8 +9,9 @@ In a test file of your project (with trail installed)::
 ``pytest`` then runs one test per theorem (``test_my_traversal[closest_hit_bit_identical]``,
 ...), each on the regression corpus's cases of that theorem (``fuzz/corpus``, as ``trail
 check``) and over ``examples`` generated cases (default: the Hypothesis profile's, 200 under
-``CI=true``), with the real-mesh Embree theorem and the hard cases included unless
-``meshes=False`` / ``hard=False``. A failure shows Hypothesis's shrunk case (tree, rays, k,
+``CI=true``), with the real-mesh Embree theorem and the hard cases (hard placements, closed
+meshes, the tessellated square: the ones stated for what the implementation's intersector
+declares, the others skipped with the reason) included unless ``meshes=False`` / ``hard=False``. A failure shows Hypothesis's shrunk case (tree, rays, k,
 both answers, pasteable into a test); with ``repro_dir`` it is also written as a repro file
 that names your implementation, for ``trail replay`` and the minimizer.
 """
@@ -37,8 +38,10 @@ def theorem_tests(impl, *, examples: Optional[int] = None, theorems: Optional[Se
     if examples is not None and int(examples) < 1:
         raise ValueError(f"examples={examples}: a theorem needs at least 1 example")
     names = list(theorems) if theorems is not None else (
-        list(T.THEOREMS) + (list(T.MESH_THEOREMS) if meshes else []) + (list(T.HARD_THEOREMS) if hard else []))
-    every = {**T.THEOREMS, **T.MESH_THEOREMS, **T.HARD_THEOREMS}
+        list(T.THEOREMS) + (list(T.MESH_THEOREMS) if meshes else [])
+        + (list(T.HARD_THEOREMS) + list(T.CLOSED_MESH_THEOREMS) + list(T.SQUARE_THEOREMS) if hard else []))
+    every = {**T.THEOREMS, **T.MESH_THEOREMS, **T.HARD_THEOREMS, **T.CLOSED_MESH_THEOREMS,
+             **T.SQUARE_THEOREMS}
     unknown = [n for n in names if n not in every]
     if unknown:
         raise ValueError(f"theorems={unknown!r}: not among {sorted(every)}")
@@ -62,6 +65,14 @@ def _check(impl, name: str, *, examples, repro_dir, max_nodes):
         strategy, fn = S.cases(max_nodes=max_nodes, max_depth=max_nodes), T.THEOREMS[name]
     elif name in T.MESH_THEOREMS:
         strategy, fn = S.mesh_cases(max_rays=8), T.MESH_THEOREMS[name]
+    elif name in T.CLOSED_MESH_THEOREMS:
+        from . import hard_case_strategies as H
+
+        strategy, fn = H.closed_mesh_cases(max_rays=16), T.CLOSED_MESH_THEOREMS[name]
+    elif name in T.SQUARE_THEOREMS:
+        from . import hard_case_strategies as H
+
+        strategy, fn = H.square_cases(max_rays=16), T.SQUARE_THEOREMS[name]
     else:
         from . import hard_case_strategies as H
 
@@ -70,6 +81,12 @@ def _check(impl, name: str, *, examples, repro_dir, max_nodes):
         import pytest
 
         pytest.skip(f"{name} is not stated for other implementations (no impl argument)")
+    missing = runner.not_declared(fn, obj)
+    if missing:
+        import pytest
+
+        pytest.skip(f"{name} is stated for implementations that declare "
+                    f"{' and '.join(p + '=True' for p in missing)}")
     failing = {}
 
     def body(case):

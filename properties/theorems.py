@@ -584,6 +584,8 @@ def hard_cases_all_hits_parity(case, *, intersector: str = "watertight", impl=No
     if not judged.any():
         return {"judged": 0}
     if impl is not None:
+        if not protocol.declares(impl, "exactly_once"):
+            return {"judged": 0, "skipped": "not declared exactly_once"}
         counts = _own_counts(case, impl)
         if counts is None:
             return {"judged": 0, "skipped": "n_hits not reported"}
@@ -698,6 +700,8 @@ def rays_from_inside_hit(case: Case, *, margin: float = INSIDE_MARGIN,
     (:mod:`properties.protocol`); its F, F+cull (if declared) and R(k) for every culling
     variant it declares must hit every judged ray.
     """
+    if impl is not None and not protocol.declares(impl, "watertight"):
+        return {"judged": 0, "skipped": "not declared watertight"}
     judged, w = _off_surface_rays(_closed_mesh(case.triangles), case.origins, case.directions,
                                   case.tmin, case.tmax, margin=margin, inside=True)
     if not judged.any():
@@ -763,6 +767,8 @@ def all_hits_parity(case: Case, *, margin: float = INSIDE_MARGIN, intersector: s
     if not judged.any():
         return {"judged": 0}
     if impl is not None:
+        if not protocol.declares(impl, "exactly_once"):
+            return {"judged": 0, "skipped": "not declared exactly_once"}
         counts = _own_counts(case, impl)
         if counts is None:
             return {"judged": 0, "skipped": "n_hits not reported"}
@@ -805,6 +811,8 @@ def conformance_square_hits_once(case: Case, *, intersector: str = "watertight",
     For an implementation: stated for one that declares ``watertight = True`` (the closest
     hits); the counts are judged where it declares ``exactly_once = True`` and reports
     ``n_hits``. Preconditions: none (every ray of the square is judged)."""
+    if impl is not None and not protocol.declares(impl, "watertight"):
+        return {"judged": 0, "skipped": "not declared watertight"}
     n = len(case.origins)
     for name, r in _closest_runs(case, impl, intersector):
         missed = np.flatnonzero(~((r.prim >= 0) & np.isfinite(r.t)))

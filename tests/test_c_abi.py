@@ -127,3 +127,16 @@ def test_moller_trumbore_declared_watertight_misses_from_inside_a_cube(tmp_path,
     out = capsys.readouterr().out
     assert rc == 1 and "from inside the closed mesh" in out, out
     assert "tree cad/1x1x1" in out and "12 triangles, 1 ray" in out, out
+
+
+def test_the_pytest_entry_point_skips_what_it_does_not_declare():
+    """properties.testing.theorem_tests: a theorem stated for watertight is skipped, with the
+    reason, for the C example, and run (and failed) for it declared watertight."""
+    from properties.testing import theorem_tests
+
+    test = theorem_tests("properties.c_abi:CTraversal", examples=2, theorems=["conformance_square_hits_once"])
+    with pytest.raises(pytest.skip.Exception, match="declare watertight=True"):
+        test("conformance_square_hits_once")
+    test = theorem_tests("mutants:CDeclaredWatertight", examples=20, theorems=["conformance_square_hits_once"])
+    with pytest.raises(AssertionError, match="through the tessellated square"):
+        test("conformance_square_hits_once")

@@ -416,8 +416,12 @@ def concat_results(results):
     if len(results) == 1:
         return results[0]
     cap = max([1] + [r.leaves.shape[1] for r in results])
-    leaves = np.concatenate([np.pad(np.asarray(r.leaves, np.int32), ((0, 0), (0, cap - r.leaves.shape[1])),
-                                    constant_values=-1) for r in results]) if results else np.zeros((0, 1), np.int32)
+    sizes = [len(r.t) for r in results]
+    leaves = np.full((sum(sizes), cap), -1, np.int32)
+    at = 0
+    for r, n in zip(results, sizes):
+        leaves[at:at + n, :r.leaves.shape[1]] = r.leaves
+        at += n
     stats = Stats(**{f: cat([getattr(r.stats, f) for r in results]) for f in Stats._fields})
     return Result(t=cat([r.t for r in results]), prim=cat([r.prim for r in results]),
                   u=cat([r.u for r in results]), v=cat([r.v for r in results]),

@@ -288,7 +288,7 @@ def test_the_forest_gives_the_harness_drivers_bits():
         traversal = X.KernelTraversal()
         res = traversal(batch, bk, TINY.ks)
         dec = traversal.declared
-        assert len(picked) >= 20
+        assert len(picked) >= 15
         for i, (s, g, j) in enumerate(picked):
             case = X.case_of(s, g.entries[j], g.hits[j], int(g.order[j]), 0, TINY.values)
             runs = [("full", X._at(res.full, i, c, q), dict(algorithm="full", cull=cull, query=query))

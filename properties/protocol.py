@@ -41,7 +41,7 @@ Every box bounds everything below it (validated before any implementation sees i
 need not be tight, and sibling boxes may overlap. Rows that the root does not reach are
 all-EMPTY padding. The order an implementation visits children in is its own business, but
 the theorems are stated for the order of the paper: hit children by (entry distance, slot),
-ties in t going to the smaller prim (see ``ALGORITHM.md``).
+ties in t going to the smaller prim.
 
 The rays: ``origins``, ``directions`` [R, 3] float32, ``tmin``, ``tmax`` [R] float32. A ray
 with a NaN or inf component, a zero direction, a NaN bound or tmin > tmax must miss.

@@ -2,7 +2,7 @@
 
 ``traversal`` implements :class:`properties.Traversal`. It shares no code with trail's
 kernels: its own box test, triangle test, stack and restart trail, written from
-``ALGORITHM.md`` (Vaidyanathan, Woop, Benthin, HPG 2019, after Laine, HPG 2010) for a reader,
+the papers (Vaidyanathan, Woop, Benthin, HPG 2019, after Laine, HPG 2010) for a reader,
 not for speed. The layout of the arrays it reads is in
 :mod:`properties.protocol`.
 
@@ -12,7 +12,7 @@ not for speed. The layout of the arrays it reads is in
   ``trail[level] = j < N-1``: the j nearest hit children are finished; ``N-1``: the last one is
   in progress, a pop skips the level. The counter N-1 written by a pop that finished N-1
   children means "N-1 finished", not "in progress": it is the deepest non-zero counter on the
-  re-descent that follows, and read there as a count (the fix of ALGORITHM.md's flaw).
+  re-descent that follows, and read there as a count (the fix of the single-sentinel flaw).
 - The rules that make restarts sound in rounded arithmetic, stated once: children are ordered
   by (entry distance, slot) and hits by (t, prim); the slab test's far distance is inflated by
   1 + 2 gamma(3) (Ize 2013), so a box the exact ray touches is never missed; a triangle hit
@@ -182,7 +182,7 @@ def first_left(trail, level: int, m: int, last: int) -> int:
     traverse at ``level``: the counter c is a count of finished children, except that
     c = N-1 ("last") with a non-zero counter deeper down means the farthest is in progress.
     With only zeros below, this N-1 was written by the pop that just finished N-1 children
-    (the fix: read as a count; ALGORITHM.md's single-sentinel flaw reads it as "in progress"
+    (the fix: read as a count; the single-sentinel flaw reads it as "in progress"
     and re-enters a finished child)."""
     c = trail[level]
     return m - 1 if c == last and any(trail[level + 1:]) else c

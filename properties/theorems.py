@@ -1,4 +1,4 @@
-"""The theorems of ALGORITHM.md as plain functions of a generated :class:`~properties.strategies.Case`.
+"""The theorems (R(k) against F, brute force and Embree) as plain functions of a generated :class:`~properties.strategies.Case`.
 
 Each raises ``AssertionError`` with the ray, the traversals and both answers when it fails,
 and returns the numbers a campaign reports (for coverage tables). Preconditions are in each

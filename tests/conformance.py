@@ -1,7 +1,7 @@
 """Implementations that declare and report less than they could: thin adapters over the
 reference (:mod:`properties.reference`) and the C-ABI example (:mod:`properties.c_abi`), one
 per row of a covering array over what an implementation may leave out, each also with
-ALGORITHM.md's single-sentinel flaw planted (tests/mutants.py). tests/test_conformance.py runs
+the single-sentinel flaw planted (tests/mutants.py). tests/test_conformance.py runs
 ``trail check`` and ``trail prove`` on every one; each is reachable as ``conformance:NAME``
 (repro files record that name).
 

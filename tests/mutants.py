@@ -82,7 +82,7 @@ def empty_slot_hit_by_axis_rays():
 
 
 def sentinel_read_as_last_child():
-    """The flaw of ALGORITHM.md: every counter at N-1 is read as 'the last child is in
+    """The single-sentinel flaw: every counter at N-1 is read as 'the last child is in
     progress', also the one a pop has just incremented to N-1."""
     return patched(restart_trail, "deeper_zero", lambda orig: lambda trail, lay, level: jnp.asarray(False))
 
@@ -140,7 +140,7 @@ def _flawed_first_left(orig):
 
 
 class ReferenceWithoutTheFix(reference.Reference):
-    """properties.reference with ALGORITHM.md's single-sentinel flaw put back: a counter at
+    """properties.reference with the single-sentinel flaw put back: a counter at
     N-1 always means "the farthest child is in progress", also when a pop has just finished
     N-1 children and the ray has shrunk since (a leaf visited twice; the closest hit stays
     right). The planted fault of tests/test_reference.py, reachable as
@@ -166,7 +166,7 @@ C_FLAW = "int first = (c == last) ? m - 1 : c;  /* every N-1 read as in progress
 
 
 def c_source_without_the_fix(folder) -> pathlib.Path:
-    """properties/c_abi/short_stack.c with ALGORITHM.md's single-sentinel flaw put back (the
+    """properties/c_abi/short_stack.c with the single-sentinel flaw put back (the
     counter N-1 always read as "the farthest child is in progress"), written into ``folder``."""
     text = c_abi.SOURCE.read_text()
     assert text.count(C_FIX) == 1, f"{c_abi.SOURCE} no longer holds the fixed line {C_FIX!r}"

@@ -1,7 +1,7 @@
 """Conformance of the bring-your-own path: an implementation that declares any subset of the
 culling variants (holding "none") and of the queries (holding "closest"), and reports any
 subset of the optional fields, passes `trail check` and `trail prove`; the same implementation
-with ALGORITHM.md's single-sentinel flaw planted fails both, and the prover's counterexample is
+with the single-sentinel flaw planted fails both, and the prover's counterexample is
 the smallest one, [leaf1 [- miss]] with R(0). The matrix also covers the optional batched
 call (trace_batch present or not) and the intersector's declaration (watertight or not: the
 square's theorem stated or reported as not stated). A matrix, not an example: one adapter per row of

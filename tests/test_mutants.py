@@ -2,7 +2,7 @@
 least one theorem, on the regression corpus's cases of that theorem (``fuzz/corpus``, run first
 as ``trail check`` runs them) or within a bounded number of generated examples.
 
-The single-sentinel flaw of ALGORITHM.md shows in few random trees: a derandomized search met it
+The single-sentinel flaw shows in few random trees: a derandomized search met it
 after 57, 654 or more than 200 examples of ``no_leaf_twice_and_visit_sets`` depending on the
 Hypothesis version and the code around it, so its minimized case is kept in the corpus, which
 is what makes the catch independent of the sequence."""

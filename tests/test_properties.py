@@ -1,4 +1,4 @@
-"""The theorems of ALGORITHM.md, checked by Hypothesis over random widths, trees, stack sizes,
+"""The theorems, checked by Hypothesis over random widths, trees, stack sizes,
 geometry and rays (see properties.theorems for each statement and its preconditions)."""
 
 from __future__ import annotations

@@ -104,7 +104,7 @@ PROPERTY = "no_leaf_twice_and_visit_sets"
 
 
 def test_planted_fault_in_the_reference_is_found_minimized_and_replayed(tmp_path):
-    """THE DEMO for another implementation: the reference with ALGORITHM.md's flaw put back
+    """THE DEMO for another implementation: the reference with the single-sentinel flaw put back
     (tests/mutants.py, ``mutants:reference_without_the_fix``). A fuzz campaign on it (what
     ``trail fuzz --impl`` runs) finds it and writes a repro file that names the
     implementation; the minimizer reduces it to at most 10 nodes; the minimal repro fails

@@ -16,7 +16,7 @@ Rounding is named where it is handled:
   is never missed because of rounding in the slab distances;
 - the cull bound used against the best hit is scaled the same way, so a child that contains
   the current best hit is never culled by it (the restart trail's counters stay valid when hits
-  lie on box faces: see ALGORITHM.md, "A shrinking ray removes children only from the far end");
+  lie on box faces: a shrinking ray removes children only from the far end);
 - a triangle hit's distance is never below the entry distance of the triangle's own bounding box
   as :func:`slab` computes it (:func:`clamp_to_entry`), so the cull test is conservative with
   respect to the triangle test by construction, whatever the triangle test's error (the

@@ -5,7 +5,7 @@ word (level L: word L // lpw, bit offset (L % lpw) * b; no counter straddles two
 trail is a tuple of words (one value per word: a scalar for one ray, an array [lanes] under
 vmap).
 
-Encoding (the single sentinel, b bits; see ALGORITHM.md):
+Encoding (the single sentinel, b bits):
 - ``c < N-1``: the c nearest hit children at that level are finished;
 - ``c = N-1`` (the sentinel S): the farthest remaining hit child is being traversed, so a pop
   skips the level.

@@ -46,6 +46,7 @@ import os
 import pathlib
 import random
 import shlex
+import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -135,20 +136,29 @@ def run(args) -> int:
                        f"test-command = {json.dumps(test_command)}\n\n"
                        "[cosmic-ray.distributor]\n"
                        'name = "local"\n')
-        if args.fresh or not db.exists():
+        fresh = args.fresh or not db.exists()
+        if fresh:
             db.unlink(missing_ok=True)
             _cosmic("init", str(cfg), str(db))
-            with use_db(str(db), WorkDB.Mode.open) as work_db:
-                items = sorted(work_db.work_items, key=lambda w: w.job_id)
-                items.sort(key=lambda w: (w.mutations[0].start_pos, w.mutations[0].operator_name,
-                                          w.mutations[0].occurrence))
-                order = list(range(len(items)))
-                random.Random(f"{args.seed}:{module}").shuffle(order)  # a larger sample extends a smaller
-                keep = set(order if args.sample is None else order[: args.sample])
+        with use_db(str(db), WorkDB.Mode.open) as work_db:
+            items = sorted(work_db.work_items, key=lambda w: (w.mutations[0].start_pos, w.mutations[0].operator_name,
+                                                              w.mutations[0].occurrence))
+            order = list(range(len(items)))
+            random.Random(f"{args.seed}:{module}").shuffle(order)  # a larger sample extends a smaller one
+            keep = set(order if args.sample is None else order[: args.sample])
+            if fresh:
                 skip = [w.job_id for i, w in enumerate(items) if i not in keep]
                 if skip:
                     work_db.set_multiple_results(skip, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
-                print(f"{module}: {len(items)} mutants, running {len(keep)}", flush=True)
+            else:  # a resumed run with a larger sample: un-skip the mutants it adds
+                done = {w.job_id: r for w, r in work_db.completed_work_items}
+                add = [items[i].job_id for i in keep
+                       if done.get(items[i].job_id) is not None
+                       and done[items[i].job_id].worker_outcome == WorkerOutcome.SKIPPED]
+                if add:
+                    with sqlite3.connect(db) as con:
+                        con.executemany("DELETE FROM work_results WHERE job_id = ?", [(j,) for j in add])
+            print(f"{module}: {len(items)} mutants, running {len(keep)}", flush=True)
         if args.baseline:  # the kill command must pass on the clean code, or every mutant is "killed"
             t0 = time.time()
             if kill(module, args.stage) != 0:

@@ -87,7 +87,10 @@ FAST = {
             "tests/test_traversal.py::test_tmin_tmax_per_ray"] + CORE[:2],
     "buckets": ["tests/test_buckets.py::test_next_bucket_sizes",
                 "tests/test_buckets.py::test_bucket_shape_and_validity",
-                "tests/test_buckets.py::test_padding_same_bits_on_bunny"],
+                "tests/test_buckets.py::test_padding_same_bits_on_bunny",
+                # a bucket rule's mutant mostly changes only the padding, which changes no bit:
+                # what it changes is which sizes share a program
+                "tests/test_buckets.py::test_second_mesh_of_a_seen_size_compiles_nothing"],
 }
 # --stage prove adds the bounded-exhaustive proof at the tiny bounds (every module above is on
 # its path: the public program, persistent lanes, buckets) after the fast tests pass.

@@ -2,7 +2,8 @@
 
     python scripts/mutation.py run --sample 2      # 2 mutants per module, seed 27 (the sampled mode)
     python scripts/mutation.py run --full          # every mutant of every module (the full mode)
-    python scripts/mutation.py run --full --stage prove   # the kill command with trail prove too
+    python scripts/mutation.py run --full --stage prove   # the kill command with the theorems and trail prove too
+    python scripts/mutation.py run --sample 1 --rerun-survivors --stage harness   # escalate the survivors
     python scripts/mutation.py report              # counts and the summary from the sessions so far
     python scripts/mutation.py kill MODULE         # the kill command cosmic-ray runs per mutant
 
@@ -59,6 +60,7 @@ EQUIVALENTS = ROOT / "properties" / "mutation_equivalents.toml"
 MODULES = ("restart", "restart_trail", "short_stack", "visit", "order", "full_stack", "lanes",
            "intersect", "api", "buckets")
 SEED = 27
+STAGES = ("fast", "harness", "prove")
 
 # The fast kill command: a few tests per module that each compile little (one pytest process,
 # -x: the first failure kills the mutant). CORE reaches the one traversal body through the public
@@ -92,7 +94,11 @@ FAST = {
                 # what it changes is which sizes share a program
                 "tests/test_buckets.py::test_second_mesh_of_a_seen_size_compiles_nothing"],
 }
-# --stage prove adds the bounded-exhaustive proof at the tiny bounds (every module above is on
+# --stage harness adds the Hypothesis theorems of CI on the property harness, whose traversal
+# takes k and N as traced values (the code paths of a traced stack size and width, which the
+# public programs, k and N static, never trace).
+HARNESS = ["tests/test_properties.py::test_theorem"]
+# --stage prove adds, after those, the bounded-exhaustive proof at the tiny bounds (every module above is on
 # its path: the public program, persistent lanes, buckets) after the fast tests pass.
 PROVE = ["-m", "trail.cli", "prove", "--bounds", "tiny", "--repro-dir"]
 
@@ -108,6 +114,10 @@ def kill(module: str, stage: str) -> int:
         rc = subprocess.call(cmd, cwd=ROOT, env=env)
         if rc != 0 or stage == "fast":
             return rc
+        rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *HARNESS],
+                             cwd=ROOT, env=env)
+        if rc != 0 or stage == "harness":
+            return rc
         return subprocess.call([sys.executable, *PROVE, str(pathlib.Path(tmp) / "found")],
                                cwd=ROOT, env=env)
 
@@ -122,7 +132,7 @@ def _trail_clean() -> bool:
 
 def run(args) -> int:
     from cosmic_ray.work_db import WorkDB, use_db
-    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+    from cosmic_ray.work_item import TestOutcome, WorkerOutcome, WorkResult
 
     if not _trail_clean():
         sys.exit("trail/ has uncommitted changes: cosmic-ray mutates it in place; commit or stash first")
@@ -161,6 +171,11 @@ def run(args) -> int:
                 if add:
                     with sqlite3.connect(db) as con:
                         con.executemany("DELETE FROM work_results WHERE job_id = ?", [(j,) for j in add])
+            if args.rerun_survivors:
+                again = [w.job_id for w, r in work_db.completed_work_items if r.test_outcome == TestOutcome.SURVIVED]
+                with sqlite3.connect(db) as con:
+                    con.executemany("DELETE FROM work_results WHERE job_id = ?", [(j,) for j in again])
+                print(f"{module}: {len(again)} survivors again, stage {args.stage}", flush=True)
             print(f"{module}: {len(items)} mutants, running {len(keep)}", flush=True)
         if args.baseline:  # the kill command must pass on the clean code, or every mutant is "killed"
             t0 = time.time()
@@ -263,16 +278,18 @@ def main(argv=None) -> int:
     mode.add_argument("--full", action="store_true", help="every mutant")
     r.add_argument("--seed", type=int, default=SEED)
     r.add_argument("--modules", type=lambda s: s.split(","), default=list(MODULES))
-    r.add_argument("--stage", choices=("fast", "prove"), default="fast",
-                   help="fast: the tests of FAST; prove: those, then trail prove --bounds tiny")
+    r.add_argument("--stage", choices=STAGES, default="fast",
+                   help="fast: the tests of FAST; harness: those, then HARNESS; prove: those, then trail prove --bounds tiny")
     r.add_argument("--timeout", type=float, default=900.0, help="seconds per mutant (then: timed out)")
     r.add_argument("--fresh", action="store_true", help="start the sessions over")
+    r.add_argument("--rerun-survivors", action="store_true",
+                   help="run the survivors again, with this --stage (escalate: fast, then harness, then prove)")
     r.add_argument("--no-baseline", dest="baseline", action="store_false",
                    help="skip the clean run of each module's kill command (out/mutation/baseline.json)")
     sub.add_parser("report", help="count the sessions' outcomes")
     k = sub.add_parser("kill", help="the kill command of one mutant (cosmic-ray's test-command)")
     k.add_argument("module", choices=MODULES)
-    k.add_argument("--stage", choices=("fast", "prove"), default="fast")
+    k.add_argument("--stage", choices=STAGES, default="fast")
     args = p.parse_args(argv)
     if args.cmd == "kill":
         return kill(args.module, args.stage)

@@ -88,6 +88,7 @@ FAST = {
             "tests/test_traversal.py::test_bad_arguments_raise_clear_errors",
             "tests/test_traversal.py::test_tmin_tmax_per_ray"] + CORE[:2],
     "buckets": ["tests/test_buckets.py::test_next_bucket_sizes",
+                "tests/test_buckets.py::test_depth_bucket_rounds_up_to_the_step_within_the_trail",
                 "tests/test_buckets.py::test_bucket_shape_and_validity",
                 "tests/test_buckets.py::test_padding_same_bits_on_bunny",
                 # a bucket rule's mutant mostly changes only the padding, which changes no bit:

@@ -15,7 +15,7 @@ import trail
 from properties import strategies
 from properties.compiles import counting_compiles, map_count
 from trail import api, buckets
-from trail.bvh import next_bucket, pad
+from trail.bvh import levels_per_word, max_depth, next_bucket, pad, trail_words
 from trail.compressed import compress
 
 QUERY_OF = {"closest": trail.closest_hit, "any": trail.any_hit, "all": trail.all_hits}
@@ -49,6 +49,23 @@ def test_next_bucket_sizes():
         assert n <= b <= max(n * 1.25, 8) and b == next_bucket(b, minimum=1, per_octave=4)
     with pytest.raises(ValueError, match=r"per_octave=3 must be a power of two"):
         next_bucket(5, per_octave=3)
+
+
+def test_depth_bucket_rounds_up_to_the_step_within_the_trail():
+    """The depth bucket is the next multiple of DEPTH_STEP, unless the trail's words or the
+    width's depth limit end first: a static int (it sizes F's stack and the iteration caps), so
+    trees of nearby depths share one program. Padding changes no bit, so only this test and the
+    compile counts below notice a depth bucket that stops rounding."""
+    v, f = trail.load("bunny")
+    seen = set()
+    for width in (2, 3, 4, 6, 8, 16):
+        bvh = trail.build(v, f, width=width)
+        d = buckets.shape_of(bvh)["depth"]
+        cap = min(max_depth(width), trail_words(width, bvh.depth) * levels_per_word(width))
+        assert type(d) is int and bvh.depth <= d < bvh.depth + buckets.DEPTH_STEP, (width, bvh.depth, d)
+        assert d % buckets.DEPTH_STEP == 0 or d == max(cap, bvh.depth), (width, bvh.depth, d, cap)
+        seen.add(bvh.depth % buckets.DEPTH_STEP)
+    assert seen != {0}, "some tree's depth must be off the step for the rounding to show"
 
 
 def test_bucket_shape_and_validity():

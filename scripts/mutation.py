@@ -83,6 +83,9 @@ FAST = {
     "lanes": ["tests/test_lanes.py",
               "tests/test_traversal.py::test_persistent_lanes_give_the_same_bits_and_counts_as_lockstep"],
     "intersect": ["tests/test_exactly_once.py::test_edge_sign_is_the_sign_at_the_moved_point_and_flips_with_the_edge",
+                  # the exact edge function's sign inside and beyond its exact range (one small jit)
+                  "tests/test_stability.py::test_exact_edge_function_has_the_float64_sign",
+                  "tests/test_stability.py::test_exact_edge_function_is_never_of_the_wrong_sign_beyond_its_range",
                   "tests/test_traversal.py::test_degenerate_triangles_are_never_hit"] + CORE[:1],
     "api": ["tests/test_traversal.py::test_output_shapes_and_dtypes_on_every_path",
             "tests/test_traversal.py::test_bad_arguments_raise_clear_errors",

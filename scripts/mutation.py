@@ -234,6 +234,8 @@ def report(args) -> int:
                     outcome = "pending"
                 elif r.worker_outcome != WorkerOutcome.NORMAL or r.test_outcome == TestOutcome.INCOMPETENT:
                     outcome = "incompetent"
+                elif r.test_outcome == TestOutcome.KILLED and "SyntaxError" in (r.output or ""):
+                    outcome = "incompetent"  # not a program (e.g. a signature's bare * made a %)
                 elif r.test_outcome == TestOutcome.KILLED:
                     outcome = "timed_out" if (r.output or "").strip() == "timeout" else "killed"
                 else:

@@ -86,6 +86,8 @@ FAST = {
                   # the exact edge function's sign inside and beyond its exact range (one small jit)
                   "tests/test_stability.py::test_exact_edge_function_has_the_float64_sign",
                   "tests/test_stability.py::test_exact_edge_function_is_never_of_the_wrong_sign_beyond_its_range",
+                  # the triangle test's use of it: an edge the main path reads as 0 is decided
+                  "tests/test_stability.py::test_fallback_decides_an_edge_the_main_path_reads_as_zero",
                   "tests/test_traversal.py::test_degenerate_triangles_are_never_hit"] + CORE[:1],
     "api": ["tests/test_traversal.py::test_output_shapes_and_dtypes_on_every_path",
             "tests/test_traversal.py::test_bad_arguments_raise_clear_errors",

@@ -46,6 +46,7 @@ NODE_BUCKETS = (32, 256)
 TRIANGLE_BUCKETS = (64,)
 DEPTH_BUCKETS = (16, 256)
 LEAF_BUCKETS = (4, 16)  # triangles per leaf: generated trees hold <= 4 (strategies' default)
+MAX_LEAF_ROWS = 16  # the most triangles a leaf holds (trail.bvh.MAX_LEAF): any caller without a bucket
 
 
 def _bucket_of(n: int, buckets) -> int:
@@ -73,7 +74,7 @@ def _depth_bucket(bvh: BVH) -> int:
 
 @program(static_argnames=("algorithm", "intersector", "record", "depth", "max_leaf", "variant"))
 def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, cull, query, *,
-         algorithm, intersector, record, depth, max_leaf, variant):
+         algorithm, intersector, record, depth, variant, max_leaf=MAX_LEAF_ROWS):
     """cull: traced index into restart.CULLS; query: traced index into visit.QUERIES.
     ``variant`` only labels the compile cache: tests that plant a fault by monkeypatching a
     kernel function run under their own label, so the real kernels' compiles stay cached."""

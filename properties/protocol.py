@@ -364,16 +364,21 @@ def rays_of(case) -> Rays:
                     np.asarray(t0, np.float32).reshape(-1), np.asarray(t1, np.float32).reshape(-1))
 
 
-def run(impl, bvh: Arrays, rays: Rays, *, k: Optional[int], cull: str = "none",
-        query: str = "closest"):
-    """One call of ``impl.trace``, its answer checked and normalized into a
-    :class:`properties.harness.Result` (fields an implementation did not report are None)."""
+def _check_call(impl, k, cull, query):
+    """A variant the implementation declares (and no full stack with the parent variant)."""
     if cull not in culls_of(impl):
         raise ValueError(f"cull={cull!r} is not among {type(impl).__name__}.culls={culls_of(impl)}")
     if query not in queries_of(impl):
         raise ValueError(f"query={query!r} is not among {type(impl).__name__}.queries={queries_of(impl)}")
     if k is None and cull == "parent":
         raise ValueError("k=None (a full stack) is asked only with cull 'none' or 'distance'")
+
+
+def run(impl, bvh: Arrays, rays: Rays, *, k: Optional[int], cull: str = "none",
+        query: str = "closest"):
+    """One call of ``impl.trace``, its answer checked and normalized into a
+    :class:`properties.harness.Result` (fields an implementation did not report are None)."""
+    _check_call(impl, k, cull, query)
     if getattr(impl, "trace_batch", None) is not None:  # the entry point prove calls, checked too
         return run_batch(impl, [bvh], [rays], k=k, cull=cull, query=query)
     return normalize(impl.trace(bvh, rays, k=k, cull=cull, query=query), len(rays),
@@ -391,12 +396,7 @@ def run_batch(impl, bvhs: Sequence[Arrays], rays: Sequence[Rays], *, k: Optional
     batch = getattr(impl, "trace_batch", None)
     if batch is None:
         return concat_results([run(impl, b, r, k=k, cull=cull, query=query) for b, r in zip(bvhs, rays)])
-    if cull not in culls_of(impl):
-        raise ValueError(f"cull={cull!r} is not among {type(impl).__name__}.culls={culls_of(impl)}")
-    if query not in queries_of(impl):
-        raise ValueError(f"query={query!r} is not among {type(impl).__name__}.queries={queries_of(impl)}")
-    if k is None and cull == "parent":
-        raise ValueError("k=None (a full stack) is asked only with cull 'none' or 'distance'")
+    _check_call(impl, k, cull, query)
     n = sum(len(r) for r in rays)
     return normalize(batch(list(bvhs), list(rays), k=k, cull=cull, query=query), n,
                      where=f"{type(impl).__name__}.trace_batch({len(bvhs)} trees, k={k}, "

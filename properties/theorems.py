@@ -586,13 +586,7 @@ def hard_cases_all_hits_parity(case, *, intersector: str = "watertight", impl=No
     if not judged.any():
         return {"judged": 0}
     if impl is not None:
-        if not protocol.declares(impl, "exactly_once"):
-            return {"judged": 0, "skipped": "not declared exactly_once"}
-        counts = _own_counts(case, impl)
-        if counts is None:
-            return {"judged": 0, "skipped": "n_hits not reported"}
-        _assert_parity(counts, judged, w, case.mesh, case.describe, kinds)
-        return {"judged": int(judged.sum())}
+        return _own_parity(case, impl, judged, w, case.mesh, kinds)
     o, d = r.origins.astype(np.float32), r.directions.astype(np.float32)
     args = dict(padded=case.padded, width=case.width, tmin=r.tmin.astype(np.float32),
                 tmax=r.tmax.astype(np.float32), query="all", intersector=intersector)
@@ -600,6 +594,18 @@ def hard_cases_all_hits_parity(case, *, intersector: str = "watertight", impl=No
               f"all-hits R({case.k})": harness.trace(case.bvh, o, d, algorithm="restart", k=case.k,
                                                      **args).n_hits}
     _assert_parity(counts, judged, w, case.mesh, case.describe, kinds)
+    return {"judged": int(judged.sum())}
+
+
+def _own_parity(case, impl, judged, w, geometry, kinds) -> dict:
+    """The parity clause for an implementation: stated where it declares ``exactly_once``,
+    judged on its own all-hits counts where it reports ``n_hits``."""
+    if not protocol.declares(impl, "exactly_once"):
+        return {"judged": 0, "skipped": "not declared exactly_once"}
+    counts = _own_counts(case, impl)
+    if counts is None:
+        return {"judged": 0, "skipped": "n_hits not reported"}
+    _assert_parity(counts, judged, w, geometry, case.describe, kinds)
     return {"judged": int(judged.sum())}
 
 
@@ -769,13 +775,7 @@ def all_hits_parity(case: Case, *, margin: float = INSIDE_MARGIN, intersector: s
     if not judged.any():
         return {"judged": 0}
     if impl is not None:
-        if not protocol.declares(impl, "exactly_once"):
-            return {"judged": 0, "skipped": "not declared exactly_once"}
-        counts = _own_counts(case, impl)
-        if counts is None:
-            return {"judged": 0, "skipped": "n_hits not reported"}
-        _assert_parity(counts, judged, w, case.geometry, case.describe, case.ray_kinds)
-        return {"judged": int(judged.sum())}
+        return _own_parity(case, impl, judged, w, case.geometry, case.ray_kinds)
     counts = {f"all-hits {name}": _run(case, algorithm, query="all", intersector=intersector, **kw).n_hits
               for name, algorithm, kw in (("F", "full", {}), (f"R({case.k})", "restart", dict(k=case.k)))}
     _assert_parity(counts, judged, w, case.geometry, case.describe, case.ray_kinds)

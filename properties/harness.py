@@ -20,7 +20,7 @@ import numpy as np
 
 from trail import brute, buckets, full_stack, intersect, restart, visit
 from trail.api import program
-from trail.bvh import BVH, MAX_TRAIL_WORDS, MAX_WIDTH, next_bucket, pad
+from trail.bvh import BVH, MAX_LEAF, MAX_TRAIL_WORDS, MAX_WIDTH, next_bucket, pad
 from trail.restart import CULLS, MAX_STACK
 
 
@@ -46,7 +46,6 @@ NODE_BUCKETS = (32, 256)
 TRIANGLE_BUCKETS = (64,)
 DEPTH_BUCKETS = (16, 256)
 LEAF_BUCKETS = (4, 16)  # triangles per leaf: generated trees hold <= 4 (strategies' default)
-MAX_LEAF_ROWS = 16  # the most triangles a leaf holds (trail.bvh.MAX_LEAF): any caller without a bucket
 
 
 def _bucket_of(n: int, buckets) -> int:
@@ -74,7 +73,7 @@ def _depth_bucket(bvh: BVH) -> int:
 
 @program(static_argnames=("algorithm", "intersector", "record", "depth", "max_leaf", "variant"))
 def _run(lo, hi, kind, index, count, tri, prim, o, d, tmin, tmax, width, k, cull, query, *,
-         algorithm, intersector, record, depth, variant, max_leaf=MAX_LEAF_ROWS):
+         algorithm, intersector, record, depth, variant, max_leaf=MAX_LEAF):
     """cull: traced index into restart.CULLS; query: traced index into visit.QUERIES.
     ``variant`` only labels the compile cache: tests that plant a fault by monkeypatching a
     kernel function run under their own label, so the real kernels' compiles stay cached."""
